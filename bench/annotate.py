@@ -40,7 +40,7 @@ from PySide6.QtCore import QEvent, QObject, Qt  # noqa: E402
 from PySide6.QtGui import QKeyEvent  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from usdemo.gui.annotate_tab import AnnotateTab  # noqa: E402
+from usdemo.gui.annotate.tab import AnnotateTab  # noqa: E402
 from usdemo.sim.record import SimulateConfig, simulate_recording  # noqa: E402
 from usdemo.study import Study  # noqa: E402
 

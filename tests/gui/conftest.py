@@ -16,7 +16,7 @@ def study(tmp_path):
 @pytest.fixture
 def make_tab(qtbot, study):
     """make_tab(config=None) -> a shown AcquireTab whose rig is running; shut down afterwards."""
-    from usdemo.gui.acquire_tab import AcquireTab
+    from usdemo.gui.acquire.tab import AcquireTab
 
     tabs = []
 

@@ -11,13 +11,13 @@ from PySide6.QtWidgets import QFileDialog, QLabel, QMainWindow, QMessageBox, QTa
 
 from usdemo.acquire.rig import RigConfig
 from usdemo.errors import UsdemoError
-from usdemo.gui.acquire_tab import AcquireTab
+from usdemo.gui.acquire.tab import AcquireTab
 from usdemo.study import Study, recent_studies
 
 log = logging.getLogger(__name__)
 
 TABS = ("acquire", "annotate", "model")
-ANNOTATE_MODULE = "usdemo.gui.annotate_tab"
+ANNOTATE_MODULE = "usdemo.gui.annotate.tab"
 
 
 def _placeholder(text: str) -> QLabel:

@@ -90,7 +90,7 @@ def _read(stream):
 class DecoderProcess:
     """The helper process, seen from the frame cache's worker thread (one call at a time).
 
-    It is started as ``python -m usdemo.gui.annotate_decoder`` rather than through
+    It is started as ``python -m usdemo.recording.decoder`` rather than through
     multiprocessing, which would run the caller's main script again in the child (and
     fail in any script without a ``__main__`` guard). Messages are pickles over its
     stdin and stdout; a reader thread waits on stdout (releasing the GIL).
@@ -101,7 +101,7 @@ class DecoderProcess:
         package_root = str(Path(usdemo.__file__).resolve().parents[1])
         env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         self._child = subprocess.Popen(
-            [sys.executable, "-m", "usdemo.gui.annotate_decoder"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+            [sys.executable, "-m", "usdemo.recording.decoder"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
         )  # fmt: skip
         self._replies: queue.Queue = queue.Queue()
         self.ready = False
@@ -181,7 +181,7 @@ def _attach(name: str) -> shared_memory.SharedMemory:
 
 
 def _serve(requests, replies) -> None:
-    from usdemo.gui.annotate_frames import WindowReader
+    from usdemo.recording.frame_cache import WindowReader
     from usdemo.recording import Recording
 
     path, shm_name, pool_shape = _read(requests)

@@ -1,6 +1,6 @@
 """The preview backs off when the GUI takes too much CPU or the video loses frames (no Qt)."""
 
-from usdemo.gui.pacing import FAST_MS, SLOW_MS, PreviewPacer
+from usdemo.acquire.pacing import FAST_MS, SLOW_MS, PreviewPacer
 
 
 def feed(pacer, seconds, cpu_share, lost=0, start=0.0, cpu_start=0.0):

@@ -17,7 +17,7 @@ import pyqtgraph as pg
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QGraphicsItem
 
-from usdemo.gui.annotate_frames import SignalWindow
+from usdemo.recording.frame_cache import SignalWindow
 
 DEFAULT_WINDOW_S = 10.0
 FORCE_CURVES = (("Fx", "#1f77b4"), ("Fy", "#2ca02c"), ("Fz", "#d62728"))

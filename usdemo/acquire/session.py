@@ -24,7 +24,7 @@ import numpy as np
 from usdemo.acquire.recorder import Acquisition, Recorder, RecorderStatus, StreamStatus
 from usdemo.acquire.rig import Rig, RigConfig, build_rig, simulated_config
 from usdemo.errors import DeviceError, RecordingError, UsdemoError
-from usdemo.gui.health import STREAM_TITLES, Health, HealthTracker
+from usdemo.acquire.health import STREAM_TITLES, Health, HealthTracker
 from usdemo.study import Study
 
 log = logging.getLogger(__name__)

@@ -8,7 +8,7 @@ adjudication decisions in your adjudication journal, apart from your votes.
 
 The frame comes from :class:`FrameCache` (decoded ahead of the cursor in a worker), so
 a step only hands an already decoded frame to ``ImageItem.setImage``; the keys are
-handled in :mod:`usdemo.gui.annotate_keys`.
+handled in :mod:`usdemo.gui.annotate.keys`.
 """
 
 from __future__ import annotations
@@ -22,13 +22,13 @@ from PySide6.QtWidgets import QFileDialog, QWidget
 from usdemo.annotate import ABSENT, AnnotationSession, AnnotatorLabels, LabelStore, RecordingRef, merge_and_save, validate_name
 from usdemo.annotate.journal import JournalHeader
 from usdemo.errors import RecordingError, UsdemoError
-from usdemo.gui.annotate_frames import FrameCache
-from usdemo.gui.annotate_keys import KeyHandler
-from usdemo.gui.annotate_layout import setup_ui
-from usdemo.gui.annotate_player import Player
-from usdemo.gui.annotate_review import ReviewData
-from usdemo.gui.annotate_study import StudyProgress
-from usdemo.gui.annotate_timeline import COLOURS
+from usdemo.recording.frame_cache import FrameCache
+from usdemo.gui.annotate.keys import KeyHandler
+from usdemo.gui.annotate.layout import setup_ui
+from usdemo.gui.annotate.player import Player
+from usdemo.gui.annotate.review import ReviewData
+from usdemo.annotate.progress import StudyProgress
+from usdemo.gui.annotate.timeline import COLOURS
 from usdemo.recording import Recording
 
 REVIEW_POLL_MS = 2000  # how often review mode looks for other people's new labels

@@ -1,7 +1,7 @@
 """The rules behind the status lights (no Qt): what a sonographer sees for each stream state."""
 
 from usdemo.acquire.recorder import StreamStatus
-from usdemo.gui.health import HealthTracker, format_offset_ms
+from usdemo.acquire.health import HealthTracker, format_offset_ms
 
 
 def status(**kw):

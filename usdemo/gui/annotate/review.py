@@ -21,7 +21,7 @@ from PySide6.QtGui import QColor
 from PySide6.QtWidgets import QAbstractItemView, QCheckBox, QHBoxLayout, QHeaderView, QLabel, QPushButton, QTableView, QVBoxLayout, QWidget
 
 from usdemo.annotate import ABSENT, UNDECIDED, JournalWarning, LabelStore, RecordingRef, VoteRule, adjudicate, merge
-from usdemo.gui.annotate_timeline import COLOURS, UNDECIDED_COLOUR
+from usdemo.gui.annotate.timeline import COLOURS, UNDECIDED_COLOUR
 
 SAID = {1: "1", 0: "0", -1: "–"}
 

@@ -7,7 +7,7 @@ from PySide6.QtGui import QKeySequence
 from PySide6.QtWidgets import (QFormLayout, QGridLayout, QGroupBox, QHBoxLayout, QLabel, QLineEdit,
                                QPlainTextEdit, QPushButton, QVBoxLayout, QWidget)
 
-from usdemo.gui.device_panel import COLOURS
+from usdemo.gui.acquire.device_panel import COLOURS
 
 SUBJECT_HINT = "pseudonym, never the patient's name"
 

@@ -5,7 +5,7 @@ A step must show its frame within a screen refresh, and decoding a 1920x1080 fra
 decodes: it takes frames out of the cache, and a worker thread keeps the cache filled
 ahead of the cursor in the direction it moves (and a little behind it, for stepping
 back). The worker has the decoding done by a helper process
-(:mod:`usdemo.gui.annotate_decoder`: h5py holds the GIL while it decodes), and decodes
+(:mod:`usdemo.recording.decoder`: h5py holds the GIL while it decodes), and decodes
 itself only while that process starts or if it cannot. It also reads the windows of
 force and pose samples the plots show, so once a recording is open the GUI thread does
 not touch the file.
@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from usdemo.errors import UsdemoError
-from usdemo.gui.annotate_decoder import DecoderProcess, make_pool, read_frame_into
+from usdemo.recording.decoder import DecoderProcess, make_pool, read_frame_into
 
 DEFAULT_BUDGET_BYTES = 256 * 1024 * 1024
 MAX_AHEAD, MAX_BEHIND = 64, 16

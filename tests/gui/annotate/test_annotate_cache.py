@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from usdemo.annotate import ABSENT, BAD, GOOD
-from usdemo.gui.annotate_frames import FrameCache
-from usdemo.gui.annotate_timeline import COLOURS, UNDECIDED_COLOUR, lane_pixels
+from usdemo.recording.frame_cache import FrameCache
+from usdemo.gui.annotate.timeline import COLOURS, UNDECIDED_COLOUR, lane_pixels
 from usdemo.recording import Recording, RecordingWriter
 
 SHAPE = (24, 32)
@@ -125,7 +125,7 @@ def test_lane_pixels_show_each_label_and_mix_dense_ones():
 
 
 def test_plots_read_only_the_window_around_the_cursor(qtbot, numbered):
-    from usdemo.gui.annotate_plots import SignalPlots
+    from usdemo.gui.annotate.plots import SignalPlots
 
     plots = SignalPlots(window_s=1.0)
     qtbot.addWidget(plots)

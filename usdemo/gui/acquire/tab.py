@@ -1,6 +1,6 @@
 """The Acquire tab: every stream's health at a glance, the live video and plots, and recording.
 
-A thin view over :class:`~usdemo.gui.rig_session.RigSession`: buttons call the session,
+A thin view over :class:`~usdemo.acquire.session.RigSession`: buttons call the session,
 and one QTimer (25 Hz) polls it and redraws from the acquisition's ring buffers. The
 devices read in the core's threads and the recorder writes in its own, so a slow redraw
 only makes the preview skip frames; it never costs the file a sample.
@@ -17,12 +17,12 @@ from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, Q
 
 from usdemo.acquire.rig import RigConfig, load_rig, simulated_config
 from usdemo.errors import UsdemoError
-from usdemo.gui.device_panel import COLOURS, DevicePanel
-from usdemo.gui.live_plots import LivePlots
-from usdemo.gui.pacing import PreviewPacer
-from usdemo.gui.rig_session import Notice, RigSession, describe
-from usdemo.gui.session_panel import SessionPanel
-from usdemo.gui.video_view import VideoView
+from usdemo.gui.acquire.device_panel import COLOURS, DevicePanel
+from usdemo.gui.acquire.live_plots import LivePlots
+from usdemo.acquire.pacing import PreviewPacer
+from usdemo.acquire.session import Notice, RigSession, describe
+from usdemo.gui.acquire.session_panel import SessionPanel
+from usdemo.gui.acquire.video_view import VideoView
 from usdemo.study import Study
 
 log = logging.getLogger(__name__)

@@ -11,8 +11,8 @@ from PySide6.QtGui import QKeyEvent
 from PySide6.QtWidgets import QApplication
 
 from usdemo.annotate import ABSENT, BAD, GOOD, LabelStore, RecordingRef
-from usdemo.gui.annotate_tab import AnnotateTab
-from usdemo.gui.annotate_timeline import COLOURS
+from usdemo.gui.annotate.tab import AnnotateTab
+from usdemo.gui.annotate.timeline import COLOURS
 from usdemo.sim.annotators import simulate_annotators
 from usdemo.sim.record import SimulateConfig, simulate_recording
 

@@ -15,11 +15,11 @@ from PySide6.QtWidgets import (
     QCheckBox, QComboBox, QHBoxLayout, QLabel, QLineEdit, QProgressBar, QPushButton, QSplitter, QVBoxLayout, QWidget,
 )  # fmt: skip
 
-from usdemo.gui.annotate_keys import KEY_HELP
-from usdemo.gui.annotate_player import SPEEDS
-from usdemo.gui.annotate_plots import SignalPlots
-from usdemo.gui.annotate_review import ReviewPanel
-from usdemo.gui.annotate_timeline import LabelTimeline
+from usdemo.gui.annotate.keys import KEY_HELP
+from usdemo.gui.annotate.player import SPEEDS
+from usdemo.gui.annotate.plots import SignalPlots
+from usdemo.gui.annotate.review import ReviewPanel
+from usdemo.gui.annotate.timeline import LabelTimeline
 
 
 def setup_ui(tab) -> None:
