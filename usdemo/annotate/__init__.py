@@ -3,6 +3,8 @@
 - :class:`LabelStore` / :class:`AnnotatorLabels`: one append-only journal per person and
   recording, with undo/redo recorded in it (``store``, ``journal``, ``edits``);
 - :class:`AnnotationSession`: cursor, range selection and hold-to-label for the GUI;
+- :class:`AnnotationWorkspace`: who labels which recording, blind or in review (``workspace``);
+- ``review``: everyone's labels of one recording and the disagreements to adjudicate;
 - :func:`merge` (vote or Dawid-Skene), :func:`adjudicate`, :func:`merge_and_save` and
   :func:`load_merged_labels`, which training uses;
 - :func:`agreement_report` / :func:`pooled_report`: kappas, alpha, AC1, disagreements.
@@ -26,10 +28,11 @@ from usdemo.annotate.merge import UNDECIDED, DawidSkeneFit, MergeResult, VoteRul
 from usdemo.annotate.merged import StaleLabelsWarning, load_merged_labels, merge_and_save, read_sidecar, stale_reasons
 from usdemo.annotate.session import AnnotationSession
 from usdemo.annotate.store import AnnotatorLabels, Event, LabelStore, RecordingRef, open_labels, validate_name
+from usdemo.annotate.workspace import AnnotationWorkspace  # noqa: E402  (needs the names above)
 
 __all__ = [
     "ABSENT", "BAD", "GOOD", "UNDECIDED",
-    "AnnotationSession", "AnnotatorLabels", "DawidSkeneFit", "Edit", "Event", "JournalWarning",
+    "AnnotationSession", "AnnotationWorkspace", "AnnotatorLabels", "DawidSkeneFit", "Edit", "Event", "JournalWarning",
     "LabelError", "LabelHistory", "LabelStore", "MergeResult", "RecordingRef", "StaleLabelsWarning",
     "VoteRule", "adjudicate", "agreement_report", "cohen_kappa", "dawid_skene", "fleiss_kappa",
     "gwet_ac1", "krippendorff_alpha", "load_merged_labels", "merge", "merge_and_save", "open_labels",

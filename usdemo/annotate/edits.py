@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from usdemo.runs import find_runs
+
 GOOD, BAD, ABSENT = 1, 0, -1
 LABEL_VALUES = (GOOD, BAD)
 
@@ -77,14 +79,9 @@ def check_runs(runs, n_frames: int) -> tuple[tuple[int, int, int], ...]:
 def runs_of(labels: np.ndarray, keep_absent: bool = False) -> list[tuple[int, int, int]]:
     """Maximal runs ``(start, stop, value)`` of equal labels (absent runs dropped unless asked)."""
     labels = np.asarray(labels)
-    if labels.size == 0:
-        return []
-    edges = np.flatnonzero(np.diff(labels)) + 1
-    starts = np.concatenate(([0], edges))
-    stops = np.concatenate((edges, [labels.size]))
     return [
-        (int(s), int(e), int(labels[s]))
-        for s, e in zip(starts, stops)
+        (s, e, int(labels[s]))
+        for s, e in find_runs(labels)
         if keep_absent or labels[s] != ABSENT
     ]
 

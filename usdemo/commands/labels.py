@@ -100,14 +100,11 @@ def _fmt(value) -> str:
 
 def _runs(disagreements: list[dict]):
     """Consecutive frames with the same labels, as (session, start, stop, labels)."""
-    runs = []
-    for d in disagreements:
-        key = (d.get("session_id"), tuple(sorted(d["labels"].items())))
-        if runs and runs[-1][0] == key and runs[-1][2] == d["frame"]:
-            runs[-1][2] += 1
-        else:
-            runs.append([key, d["frame"], d["frame"] + 1])
-    return runs
+    from usdemo.runs import find_runs
+
+    keys = [(d.get("session_id"), tuple(sorted(d["labels"].items()))) for d in disagreements]
+    frames = [d["frame"] for d in disagreements]
+    return [[keys[s], frames[s], frames[e - 1] + 1] for s, e in find_runs(keys, frames)]
 
 
 def run_report(args) -> int:

@@ -1,7 +1,8 @@
 """The Annotate tab: label frames 1 / 0 from the keyboard, blind, with pose and force.
 
-A thin view over :class:`usdemo.annotate.AnnotationSession`: keys become calls on it,
-its events become redraws. Every label is on disk before the key press returns (the
+A thin view over :class:`usdemo.annotate.workspace.AnnotationWorkspace` (who labels
+which recording, blind or in review) and its :class:`usdemo.annotate.AnnotationSession`:
+keys become calls on them, their events become redraws. Every label is on disk before the key press returns (the
 core fsyncs per action). Blind by default: only your own labels are shown; review
 mode shows everyone's, the merged result and the disagreements, and 1 / 0 then record
 adjudication decisions in your adjudication journal, apart from your votes.
@@ -19,17 +20,14 @@ import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 from PySide6.QtWidgets import QFileDialog, QWidget
 
-from usdemo.annotate import ABSENT, AnnotationSession, AnnotatorLabels, LabelStore, RecordingRef, merge_and_save, validate_name
-from usdemo.annotate.journal import JournalHeader
-from usdemo.errors import RecordingError, UsdemoError
-from usdemo.recording.frame_cache import FrameCache
+from usdemo.annotate import ABSENT, AnnotationSession, validate_name
+from usdemo.annotate.workspace import AnnotationWorkspace, check_recording
+from usdemo.errors import UsdemoError
 from usdemo.gui.annotate.keys import KeyHandler
 from usdemo.gui.annotate.layout import setup_ui
 from usdemo.gui.annotate.player import Player
-from usdemo.gui.annotate.review import ReviewData
-from usdemo.annotate.progress import StudyProgress
 from usdemo.gui.annotate.timeline import COLOURS
-from usdemo.recording import Recording
+from usdemo.recording.frame_cache import FrameCache
 
 REVIEW_POLL_MS = 2000  # how often review mode looks for other people's new labels
 BADGES = {1: ("GOOD · 1", COLOURS[1]), 0: ("UNACCEPTABLE · 0", COLOURS[0]), ABSENT: ("not labelled", (150, 150, 150))}
@@ -52,19 +50,12 @@ class AnnotateTab(QWidget):
     def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "process"):
         super().__init__(parent)
         self.study = study
-        self.store = LabelStore.for_study(study.root)
-        self.progress_index = StudyProgress(study, self.store)
+        self.workspace = AnnotationWorkspace(study)
+        self.workspace.session_opened.connect(self._connect)
+        self.store = self.workspace.store
         self._budget = cache_budget_bytes
         self._decoder = decoder
-        self.annotator: str | None = None
-        self.recording_path: Path | None = None
-        self.ref: RecordingRef | None = None
         self.cache: FrameCache | None = None
-        self.frame_t = np.zeros(0)
-        self._labels = self._adj_labels = None
-        self._own: AnnotationSession | None = None
-        self._adj: AnnotationSession | None = None
-        self.review: ReviewData | None = None
         self.displayed: int | None = None
         self._wanted = 0
         self._direction = 1
@@ -83,25 +74,56 @@ class AnnotateTab(QWidget):
         if annotator:
             self.set_annotator(annotator)
         if self.recording_path is None:
-            first = self.progress_index.next_unfinished(self.annotator, None) if self.annotator else None
-            recordings = self.study.recordings()
-            if first or recordings:
-                self.open_recording(first or recordings[0])
+            first = self.workspace.first_recording()
+            if first is not None:
+                self.open_recording(first)
 
-    # -- state -------------------------------------------------------------------------
+    # -- state (the workspace's) -----------------------------------------------------------
     @property
     def session(self) -> AnnotationSession | None:
         """The session the keys act on: your labels, or your decisions in review mode."""
-        return self._adj if self.review is not None else self._own
+        return self.workspace.session
 
     @property
     def review_mode(self) -> bool:
-        return self.review is not None
+        return self.workspace.review_mode
 
     @property
     def labels(self):
         """Your own labels of the open recording (an AnnotatorLabels), or None."""
-        return self._labels
+        return self.workspace.labels
+
+    @property
+    def annotator(self) -> str | None:
+        return self.workspace.annotator
+
+    @property
+    def recording_path(self) -> Path | None:
+        return self.workspace.recording_path
+
+    @property
+    def ref(self):
+        return self.workspace.ref
+
+    @property
+    def frame_t(self) -> np.ndarray:
+        return self.workspace.frame_t
+
+    @property
+    def review(self):
+        return self.workspace.review
+
+    @property
+    def _own(self) -> AnnotationSession | None:
+        return self.workspace.own
+
+    @property
+    def _adj(self) -> AnnotationSession | None:
+        return self.workspace.adjudication
+
+    @property
+    def _adj_labels(self):
+        return self.workspace.decisions
 
     def say(self, text: str, error: bool = False) -> None:
         self.message.setStyleSheet("color: #b00020;" if error else "color: #1b5e20;")
@@ -119,11 +141,19 @@ class AnnotateTab(QWidget):
             self.say(str(exc), error=True)
             return False
         self.set_review_mode(False)
-        self._close_labels()
-        self.annotator = name
+        self.keys.release_hold()
+        self.player.pause()
+        try:
+            said = self.workspace.set_annotator(name, cursor=self._wanted)
+        except UsdemoError as exc:  # the name is taken, but its journal could not be opened
+            said = None
+            self.say(str(exc), error=True)
         self.name_edit.setText(name)
         if self.ref is not None:
-            self._open_labels()
+            self._set_lanes()
+            if said is not None:
+                self.say(said)
+                self._show_cursor(self._own.cursor)
         self.refresh_recordings()
         return True
 
@@ -145,9 +175,7 @@ class AnnotateTab(QWidget):
             self.say(f"this study has no recordings yet: record one, or put .h5 files in {self.study.recordings_dir} (`usdemo simulate` makes one)")
 
     def _progress_of(self, path: Path) -> tuple[int, int] | None:
-        if path == self.recording_path and self._labels is not None:
-            return self._own.progress()
-        return self.progress_index.progress(path, self.annotator) if self.annotator else None
+        return self.workspace.progress_of(path)
 
     def _recording_chosen(self, index: int) -> None:
         path = self.recording_box.itemData(index)
@@ -162,10 +190,11 @@ class AnnotateTab(QWidget):
 
     def open_next_unfinished(self) -> Path | None:
         """Open the next recording (after this one, wrapping) you have not finished."""
-        if not self.annotator:
-            self.say("type your name first: which recordings are unfinished depends on who you are", error=True)
+        try:
+            path = self.workspace.next_unfinished()
+        except UsdemoError as exc:
+            self.say(str(exc), error=True)
             return None
-        path = self.progress_index.next_unfinished(self.annotator, self.recording_path, live=self._live_progress())
         if path is None:
             self.say(f"{self.annotator} has labelled every frame of every recording in this study")
             return None
@@ -176,32 +205,19 @@ class AnnotateTab(QWidget):
         self.frame_view.setFocus()
         return path
 
-    def _live_progress(self) -> dict:
-        return {self.recording_path: self._own.progress()} if self._own is not None else {}
-
     def open_recording(self, path) -> bool:
         """Show ``path`` and open your labels of it; False (with a message) if it cannot be."""
         path = Path(path).resolve()
         if path == self.recording_path:
             return True
         try:
-            rec = Recording.open(path)
+            checked = check_recording(path, self.store)
         except UsdemoError as exc:
-            self.say(str(exc), error=True)
-            return False
-        try:
-            if rec.n_frames < 1:
-                raise RecordingError(f"{path}: has no video frames, so there is nothing to label")
-            ref = RecordingRef(str(rec.session_id), int(rec.n_frames), path)
-            self.store.folder(ref.session_id)  # refuses a session id that cannot name a folder
-            frame_t = rec.stream("video").t_ns.astype(np.float64) * 1e-9
-            missing = [what for what, name in (("force", "ft"), ("pose", "imu")) if name not in rec.streams]
-        except UsdemoError as exc:
-            rec.close()
             self.say(str(exc), error=True)
             return False
         self.close_recording()
-        self.recording_path, self.ref, self.frame_t = path, ref, frame_t
+        self.workspace.set_recording(checked)
+        rec, frame_t, missing = checked.recording, checked.frame_t, checked.missing
         bridge = self._bridge
         self.cache = FrameCache(
             rec, **({"budget_bytes": self._budget} if self._budget else {}), decoder=self._decoder,
@@ -222,74 +238,37 @@ class AnnotateTab(QWidget):
         self.refresh_recordings()
         return True
 
-    def _journal_for(self, role: str) -> AnnotatorLabels:
-        """Your labels (or decisions) of this recording: the journal open for writing if it
-        exists, else an empty stand-in, so that merely looking at a recording leaves no
-        empty journal behind (an empty annotator would count as one who labelled nothing)."""
-        path = self.store.journal_path(self.ref.session_id, self.annotator, role)
-        if path.exists():
-            return self.store.open(self.ref, self.annotator, role)
-        header = JournalHeader(self.ref.session_id, self.ref.n_frames, self.annotator, role, self.ref.path.name)
-        return AnnotatorLabels(path, header, [])
-
     def editable_session(self) -> AnnotationSession | None:
         """The session the keys act on, its journal open for writing (created at the first
         label); raises LabelError if another window has it open."""
-        session = self.session
-        if session is None or session.labels.writable:
-            return session
-        role = "adjudicator" if self.review is not None else "annotator"
-        labels = self.store.open(self.ref, self.annotator, role)
-        fresh = self._connect(AnnotationSession(labels, cursor=session.cursor))
-        if session.selection is not None:
-            start, stop = session.selection
-            fresh.go_to(start if session.cursor == stop - 1 else stop - 1)
-            fresh.go_to(session.cursor, extend=True)
-        if role == "annotator":
-            self._labels, self._own = labels, fresh
-        else:
-            self._adj_labels, self._adj = labels, fresh
-            self.review.update(labels.labels)
-        return fresh
+        return self.workspace.editable_session()
 
     def _open_labels(self) -> None:
         try:
-            self._labels = self._journal_for("annotator")
+            said = self.workspace.open_labels(cursor=self._wanted)
         except UsdemoError as exc:
-            self._labels = None
             self.say(str(exc), error=True)
             self._set_lanes()
             return
-        self._own = self._connect(AnnotationSession(self._labels, cursor=self._wanted))
-        self.say(f"{self.annotator} is labelling {self.ref.path.name}; every label is saved as you enter it")
+        self.say(said)
         self._set_lanes()
         self._show_cursor(self._own.cursor)
 
-    def _connect(self, session: AnnotationSession) -> AnnotationSession:
+    def _connect(self, session: AnnotationSession) -> None:
         session.cursor_changed.connect(lambda frame, s=session: s is self.session and self._show_cursor(frame))
         session.selection_changed.connect(lambda sel, s=session: s is self.session and self._selection_changed(sel))
         session.pending_changed.connect(lambda run, s=session: s is self.session and self.timeline.set_pending(run))
         session.labels_changed.connect(lambda start, stop, s=session: self._labels_changed(s))
-        return session
-
-    def _close_labels(self) -> None:
-        self.keys.release_hold()
-        self.player.pause()
-        for labels in (self._labels, self._adj_labels):
-            if labels is not None:
-                labels.close()
-        self._labels = self._adj_labels = None
-        self._own = self._adj = None
-        self.review = None
 
     def close_recording(self) -> None:
         self.set_review_mode(False)
-        self._close_labels()
+        self.keys.release_hold()
+        self.player.pause()
+        self.workspace.close()
         self.image.clear()  # it shows a view of the cache's memory
         if self.cache is not None:
             self.cache.close()
         self.cache = None
-        self.recording_path = self.ref = None
         self.displayed = None
 
     def shutdown(self) -> bool:
@@ -351,13 +330,13 @@ class AnnotateTab(QWidget):
     def _describe(self, frame: int) -> None:
         n = self.ref.n_frames
         self.frame_info.setText(f"<b>frame {frame}</b> / {n - 1} &nbsp;·&nbsp; {self.frame_t[frame]:.2f} s &nbsp;&nbsp;")
-        if self._labels is None:
+        if self.labels is None:
             value, who = ABSENT, ""
         elif self.review is not None:
             value = int(self._adj_labels.labels[frame])
             who = "your decision: "
         else:
-            value, who = int(self._labels.labels[frame]), ""
+            value, who = int(self.labels.labels[frame]), ""
         text, colour = BADGES[value]
         if self.review is not None and value == ABSENT:
             text = "not decided"
@@ -399,11 +378,8 @@ class AnnotateTab(QWidget):
 
     # -- labels and the timeline -------------------------------------------------------------
     def _labels_changed(self, session: AnnotationSession) -> None:
-        if session is self._adj and self.review is not None:
-            self.review.update(self._adj_labels.labels)
+        if self.workspace.labels_changed(session):
             self.review_panel.show_data(self.review)
-        elif session is self._own and self.review is not None:
-            self.review.reload()
         self._set_lanes()
         if self.ref is not None:
             self._describe(self._wanted)
@@ -418,8 +394,8 @@ class AnnotateTab(QWidget):
             lanes.append((f"decisions: {self.annotator}", self._adj_labels.labels, False))
             lanes.append(("merged", self.review.merged_labels, True))
             self.timeline.set_lanes(lanes, pending_lane=len(lanes) - 2)
-        elif self._labels is not None:
-            self.timeline.set_lanes([(f"{self.annotator} (you)", self._labels.labels, False)])
+        elif self.labels is not None:
+            self.timeline.set_lanes([(f"{self.annotator} (you)", self.labels.labels, False)])
         else:
             self.timeline.set_lanes([("", np.full(self.ref.n_frames if self.ref else 0, ABSENT), False)])
         self._update_progress()
@@ -450,42 +426,27 @@ class AnnotateTab(QWidget):
             self._sync_review_box()
             return True
         if on:
-            if self._own is None:
-                self.say("open a recording and type your name before reviewing", error=True)
-                self._sync_review_box()
-                return False
+            self.keys.release_hold()
             try:
-                if self._adj_labels is None:
-                    self._adj_labels = self._journal_for("adjudicator")
-                    self._adj = self._connect(AnnotationSession(self._adj_labels, cursor=self._own.cursor))
-                review = ReviewData(self.store, self.ref, self.annotator)
-                review.update(self._adj_labels.labels)
-                review.reload()
+                said = self.workspace.start_review()
             except UsdemoError as exc:
                 self.say(str(exc), error=True)
                 self._sync_review_box()
                 return False
-            self.keys.release_hold()
-            self._adj.go_to(self._own.cursor)
-            self.review = review
+            review = self.review
             self.review_panel.show_data(review)
             self.review_panel.show()
             width = max(self.sides.width(), 900)
             self.sides.setSizes([width - min(520, width // 3), min(520, width // 3)])
             self._review_timer.start()
-            done, total = self._own.progress()
-            blind = "" if done == total else f" (you labelled {done} of {total} frames; what you label from now on is not blind)"
-            self.say(f"review mode: everyone's labels are shown; 1 / 0 record your decisions as adjudicator{blind}")
+            self.say(said)
         else:
             self.keys.release_hold()
             self._review_timer.stop()
-            cursor = self._adj.cursor if self._adj is not None else None
-            self.review = None
             self.review_panel.hide()
-            if self._own is not None and cursor is not None:
-                self._own.go_to(cursor)
-            if self._own is not None:
-                self.say("blind mode: only your own labels are shown")
+            said = self.workspace.stop_review()
+            if said:
+                self.say(said)
         self._sync_review_box()
         if self.ref is not None:
             self._set_lanes()
@@ -510,19 +471,9 @@ class AnnotateTab(QWidget):
 
     def jump_to_next_open(self) -> int | None:
         """U: the next unlabelled frame, or in review mode the next open disagreement."""
-        session = self.session
-        if session is None:
-            return None
-        if self.review is not None:
-            frame = self.review.next_open(session.cursor)
-            if frame is None:
-                self.say("every disagreement is decided: Save merged labels writes the result")
-            else:
-                session.go_to(frame)
-            return frame
-        frame = session.jump_to_next_unlabelled()
-        if frame is None:
-            self.say("every frame is labelled: Next unfinished opens the next recording")
+        frame, said = self.workspace.next_open()
+        if said:
+            self.say(said)
         return frame
 
     def save_merged(self) -> bool:
@@ -530,12 +481,11 @@ class AnnotateTab(QWidget):
         if self.ref is None:
             return False
         try:
-            saved = merge_and_save([(self.ref, self.store)])[0]
+            said = self.workspace.save_merged()
         except UsdemoError as exc:
             self.say(str(exc), error=True)
             return False
-        counts = saved.result.counts()
-        self.say(f"wrote {saved.csv_path}: {counts['good']} good, {counts['bad']} unacceptable, {counts['undecided']} undecided")
+        self.say(said)
         return True
 
     # -- Qt ------------------------------------------------------------------------------
