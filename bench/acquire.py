@@ -24,7 +24,7 @@ import numpy as np
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, simulated_config
+from usdemo.rig import build_rig, simulated_config
 from usdemo.recording import Recording
 
 CLOCK_FAULTS = {"clock_offset_s": 1.0, "drift_ppm": 100.0, "delay_min_ms": 0.1, "delay_max_ms": 8.0}

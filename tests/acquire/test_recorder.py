@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, simulated_config
+from usdemo.rig import build_rig, simulated_config
 from usdemo.errors import RecordingError
 from usdemo.recording import Recording
 

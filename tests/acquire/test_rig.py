@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from usdemo.acquire.rig import build_rig, load_rig, simulated_config
+from usdemo.rig import build_rig, load_rig, simulated_config
 from usdemo.errors import ConfigError
 
 PAPER_RIG = '''

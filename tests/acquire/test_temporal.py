@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, simulated_config
+from usdemo.rig import build_rig, simulated_config
 from usdemo.acquire.temporal import calibrate_recording, estimate_lag, write_lag_to_rig
 from usdemo.acquire.rig import load_rig
 from usdemo.errors import RecordingError

@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from usdemo.acquire.recorder import Acquisition, Recorder, RecorderStatus, StreamStatus
-from usdemo.acquire.rig import Rig, RigConfig, build_rig, simulated_config
+from usdemo.acquire.rig import Rig, RigConfig, simulated_config
 from usdemo.errors import DeviceError, RecordingError, UsdemoError
 from usdemo.acquire.health import STREAM_TITLES, Health, HealthTracker
 from usdemo.study import Study
@@ -68,8 +68,15 @@ def describe(exc: BaseException) -> str:
 
 
 class RigSession:
-    def __init__(self, study: Study, config: RigConfig | None = None):
+    """The rig, the acquisition and the recording behind the Acquire tab.
+
+    ``build_rig`` turns a RigConfig into a Rig (``usdemo.rig.build_rig``: real drivers
+    and simulated twins); it is handed in so this package never imports the simulation.
+    """
+
+    def __init__(self, study: Study, config: RigConfig | None = None, *, build_rig: Callable[[RigConfig], Rig]):
         self.study = study
+        self._build_rig = build_rig
         self.config = config or simulated_config()
         self.rig: Rig | None = None
         self.acquisition: Acquisition | None = None
@@ -139,7 +146,7 @@ class RigSession:
 
         def work():
             _close(old_acq, old_rig)
-            rig = build_rig(cfg)
+            rig = self._build_rig(cfg)
             try:  # the rig file's ROI is where the editable one starts
                 acq = Acquisition(rig.devices, truth=rig.truth, lag_ms=cfg.lag_ms(), roi=rig.roi)
                 acq.start(skip_failed=True)

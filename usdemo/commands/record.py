@@ -50,7 +50,7 @@ class _StopOnSignal:
 
 def run(args) -> int:
     from usdemo.acquire.recorder import Recorder
-    from usdemo.acquire.rig import build_rig
+    from usdemo.rig import build_rig
 
     out = Path(args.out)
     if out.exists():

@@ -16,6 +16,7 @@ from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, Q
                                QSplitter, QVBoxLayout, QWidget)
 
 from usdemo.acquire.rig import RigConfig, load_rig, simulated_config
+from usdemo.rig import build_rig
 from usdemo.errors import UsdemoError
 from usdemo.gui.acquire.device_panel import COLOURS, DevicePanel
 from usdemo.gui.acquire.live_plots import LivePlots
@@ -36,7 +37,7 @@ class AcquireTab(QWidget):
 
     def __init__(self, study: Study, rig_config: RigConfig | None = None, parent=None, autostart: bool = True):
         super().__init__(parent)
-        self.session = RigSession(study, rig_config)
+        self.session = RigSession(study, rig_config, build_rig=build_rig)
         self._last_status_s = 0.0
         self._closed = False
         self.pacer = PreviewPacer()
