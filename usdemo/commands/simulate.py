@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 from usdemo.errors import ConfigError, RecordingError
+from usdemo.jobs import run_in_terminal
 
 
 def run(args) -> int:
@@ -23,20 +21,17 @@ def run(args) -> int:
         imu_hz=args.imu_hz, ft_hz=args.ft_hz, size=tuple(args.size), operator=args.operator,
         notes=args.notes, compression=args.compression, noise=not args.no_noise,
     )  # fmt: skip
-    bar = tqdm(total=None, unit="frame", desc=f"simulate {out.name}", disable=not sys.stderr.isatty(), leave=False)
-    created = False
+    seen = []  # the job's records: the first says the file exists, the last what was written
+
+    def keep(event) -> None:
+        seen[1:] = [event]  # keeps the first and the latest
+
     try:
-        for done, total in simulate_recording(out, cfg):
-            created = True
-            bar.total = total
-            bar.n = done
-            bar.refresh()
+        run_in_terminal(simulate_recording(out, cfg), desc=f"simulate {out.name}", unit="frame", on_progress=keep)
     except BaseException:
-        bar.close()
         # A half-written simulated file is worth nothing and would be mistaken for data.
-        if created:
+        if seen:
             out.unlink(missing_ok=True)
         raise
-    bar.close()
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): subject {cfg.subject}, {cfg.seconds:g} s")
+    print(seen[-1].message)
     return 0

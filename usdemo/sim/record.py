@@ -3,8 +3,8 @@
 No devices are involved: the simulated sonographer's demonstration is sampled at each
 stream's own rate on independent time grids, as real sensors would, with realistic sensor
 noise, and the ground truth of every frame (q*, the true label, the unreported probe
-offset) goes under ``/sim/``. Long work is a generator that reports progress, so the CLI
-shows a bar and a GUI could run it in a worker.
+offset) goes under ``/sim/``. Writing it is a job (usdemo.jobs): the CLI shows a bar, the
+GUI runs it in a worker, either may stop it.
 """
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from usdemo import __version__
+from usdemo.jobs import Job, Progress, should_stop
 
 # Sensor noise of the paper's rig: an ICM-20948 DMP quaternion is good to a few tenths of
 # a degree; an ATI Gamma resolves about 1/40 N and 1/800 N*m.
@@ -55,8 +55,11 @@ def _noisy_quat(quat: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return q.astype(np.float32)
 
 
-def simulate_recording(path: str | Path, cfg: SimulateConfig) -> Iterator[tuple[int, int]]:
-    """Write the recording; yields (frames written, frames total) as it goes."""
+def simulate_recording(path: str | Path, cfg: SimulateConfig, stop=None) -> Job[Path]:
+    """Write the recording (a job: Progress of frames written; returns the path).
+
+    A stop request ends the scan early at a chunk boundary, leaving a valid, shorter file.
+    """
     from usdemo.recording import RecordingWriter
     from usdemo.sim import Phantom, demonstrate, make_subject
 
@@ -102,16 +105,26 @@ def simulate_recording(path: str | Path, cfg: SimulateConfig) -> Iterator[tuple[
         )
         writer.event(0, "start", f"simulated scan of {subject.pseudonym}, seed {cfg.seed}")
         done = 0
-        yield done, total  # the file exists from here on
+        yield Progress("step", step=done, steps=total)  # the file exists from here on
         for start in np.arange(0.0, cfg.seconds + 1e-9, CHUNK_S):
+            if should_stop(stop):
+                break
             stop = start + CHUNK_S
             _write_pose_force(writer, demo, t_imu, t_ft, start, stop, rng, cfg.noise)
             idx = np.flatnonzero((t_video >= start) & (t_video < stop))
             if len(idx):
                 _write_frames(writer, demo, phantom, t_video, idx, (h, w))
                 done += len(idx)
-                yield done, total
-        writer.event(int(round(cfg.seconds * 1e9)), "stop", "end of simulated scan")
+                yield Progress("step", step=done, steps=total)
+        stopped = should_stop(stop)
+        end_s = float(t_video[done - 1]) if stopped and done else cfg.seconds
+        writer.event(int(round(end_s * 1e9)), "stop", "stopped" if stopped else "end of simulated scan")
+    path = Path(path)
+    message = f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): subject {cfg.subject}, {cfg.seconds:g} s"
+    if stopped:
+        message = f"stopped: wrote {path} ({path.stat().st_size / 1e6:.1f} MB): subject {cfg.subject}, {end_s:.1f} s of {cfg.seconds:g} s"
+    yield Progress("stopped" if stopped else "done", step=done, steps=total, message=message, result=path)
+    return path
 
 
 def _write_pose_force(writer, demo, t_imu, t_ft, start, stop, rng, noise):
