@@ -28,6 +28,7 @@ import numpy as np
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.video import FrameGapDetector, RoiControl, RoiMixin, SampleQueue
 from usdemo.errors import ConfigError
+from usdemo.jobs import Job, Progress, run_to_end, should_stop
 from usdemo.sim.devices.faults import Faults
 from usdemo.sim.devices.scan import SimulatedScan
 
@@ -294,7 +295,7 @@ def _demonstration(scan_or_demo):
     return scan_or_demo.demonstration if isinstance(scan_or_demo, SimulatedScan) else scan_or_demo
 
 
-def write_video_file(
+def video_file_job(
     path: str,
     demonstration,
     phantom,
@@ -304,16 +305,16 @@ def write_video_file(
     fourcc: str = "MJPG",
     *,
     render_size: tuple[int, int] | None = None,
-    stop: threading.Event | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> int:
-    """Render the demonstration into a video file that :class:`UvcCapture` can replay.
+    stop=None,
+) -> Job[int]:
+    """Render the demonstration into a video file that :class:`UvcCapture` can replay (a job).
 
     Frame ``k`` shows the probe at demonstration time ``k / fps``; replayed, its
     ``device_t`` (presentation time, ms) is ``1000 k / fps``, so the true state of a
     replayed frame is ``demonstration.state_at(device_t / 1000)``. ``demonstration``
     may be a :class:`SimulatedScan`. MJPG in .avi is quick and what a card gives;
-    FFV1 (.avi/.mkv) is lossless. Returns the number of frames written.
+    FFV1 (.avi/.mkv) is lossless. Yields Progress per frame; returns the number of
+    frames written (fewer when stopped).
     """
     demo = _demonstration(demonstration)
     duration = demo.duration_s if duration_s is None else float(duration_s)
@@ -329,16 +330,24 @@ def write_video_file(
     written = 0
     try:
         for k in range(total):
-            if stop is not None and stop.is_set():
+            if should_stop(stop):
                 break
             state = demo.state_at(np.array([k / fps]))
             writer.write(cv2.cvtColor(renderer.render(state, k, k / fps), cv2.COLOR_RGB2BGR))
             written += 1
-            if progress is not None:
-                progress(written, total)
+            yield Progress("step", step=written, steps=total)
     finally:
         writer.release()
+    kind = "stopped" if written < total else "done"
+    message = f"simulated video: wrote {written} frames to {path}; replay it with UvcCapture({str(path)!r})"
+    yield Progress(kind, step=written, steps=total, message=message, result=written)
     return written
+
+
+def write_video_file(path: str, demonstration, phantom, size: tuple[int, int] = (640, 480), fps: float = 60.0,
+                     duration_s: float | None = None, fourcc: str = "MJPG", **options) -> int:
+    """:func:`video_file_job` driven to its end; returns the number of frames written."""
+    return run_to_end(video_file_job(path, demonstration, phantom, size, fps, duration_s, fourcc, **options))
 
 
 def run_twin(
@@ -358,7 +367,8 @@ def run_twin(
     Stops early when ``stop`` is set; returns the number of frames written."""
     w, h = size
     print_fn(f"simulated video: rendering {w}x{h} @ {fps:g} fps into {path}")
-    n = write_video_file(path, demonstration, phantom, size, fps, duration_s, fourcc,
-                         render_size=render_size, stop=stop)
-    print_fn(f"simulated video: wrote {n} frames to {path}; replay it with UvcCapture({str(path)!r})")
+    job = video_file_job(path, demonstration, phantom, size, fps, duration_s, fourcc, render_size=render_size, stop=stop)
+    final = []
+    n = run_to_end(job, lambda event: event.final and final.append(event))
+    print_fn(final[-1].message)
     return n
