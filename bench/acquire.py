@@ -24,6 +24,7 @@ import numpy as np
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.recorder import Recorder
+from usdemo.jobs import run_to_end
 from usdemo.rig import build_rig, simulated_config
 from usdemo.recording import Recording
 
@@ -61,8 +62,8 @@ def record(path: Path, seconds: float, **cfg_kwargs):
         wall0 = time.monotonic()
         proc0 = time.process_time()
         statuses = []
-        for st in rec.run(duration_s=seconds, status_interval_s=1.0):
-            statuses.append(st)
+        for event in rec.run(duration_s=seconds, status_interval_s=1.0):
+            statuses.append(event.detail)
             t = rec._writer_thread
             if t is not None and t.native_id and t.is_alive():
                 try:
@@ -125,8 +126,7 @@ class ReplayCard(Device):
 def record_replay(path: Path, seconds: float, size, fps):
     card = ReplayCard(size, fps)
     rec = Recorder(path, {"video": card}, subject="SIM-01", preroll_s=0.5)
-    statuses = list(rec.run(duration_s=seconds, status_interval_s=1.0))
-    return statuses[-1]
+    return run_to_end(rec.run(duration_s=seconds, status_interval_s=1.0))
 
 
 def completeness(path: Path) -> dict:

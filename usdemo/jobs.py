@@ -52,6 +52,7 @@ class Progress:
     metrics: dict = dataclasses.field(default_factory=dict)
     message: str = ""
     result: Any = None
+    detail: Any = None  # the job's own live state, for views that show more than a bar (a RecorderStatus)
 
     @property
     def final(self) -> bool:

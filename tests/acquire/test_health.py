@@ -1,6 +1,6 @@
 """The rules behind the status lights (no Qt): what a sonographer sees for each stream state."""
 
-from usdemo.acquire.recorder import StreamStatus
+from usdemo.acquire.acquisition import StreamStatus
 from usdemo.acquire.health import HealthTracker, format_offset_ms
 
 

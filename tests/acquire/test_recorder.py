@@ -27,8 +27,9 @@ def _record(path, seconds=2.5, preroll_s=1.0, **sim):
     cfg = simulated_config(**SMALL, **sim)
     with build_rig(cfg) as rig:
         rec = Recorder(path, rig.devices, subject="SIM-01", truth=rig.truth, preroll_s=preroll_s)
-        statuses = list(rec.run(duration_s=seconds, status_interval_s=0.25))
-    return statuses[-1]
+        records = list(rec.run(duration_s=seconds, status_interval_s=0.25))
+    assert all(r.kind == "status" for r in records[:-1]) and records[-1].final
+    return records[-1].result
 
 
 def test_simulated_recording_is_complete_and_well_stamped(tmp_path):

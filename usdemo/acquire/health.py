@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from usdemo.acquire.recorder import StreamStatus
+from usdemo.acquire.acquisition import StreamStatus
 
 STREAM_TITLES = {"video": "Video", "imu": "Probe pose (IMU)", "ft": "Force / torque"}
 

@@ -21,7 +21,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from usdemo.acquire.recorder import Acquisition, Recorder, RecorderStatus, StreamStatus
+from usdemo.acquire.acquisition import Acquisition, StreamStatus
+from usdemo.acquire.recorder import Recorder, RecorderStatus
 from usdemo.acquire.rig import Rig, RigConfig, simulated_config
 from usdemo.errors import DeviceError, RecordingError, UsdemoError
 from usdemo.acquire.health import STREAM_TITLES, Health, HealthTracker

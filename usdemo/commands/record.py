@@ -50,6 +50,7 @@ class _StopOnSignal:
 
 def run(args) -> int:
     from usdemo.acquire.recorder import Recorder
+    from usdemo.jobs import run_to_end
     from usdemo.rig import build_rig
 
     out = Path(args.out)
@@ -67,29 +68,25 @@ def run(args) -> int:
                             truth=rig.truth, lag_ms=cfg.lag_ms(), roi=rig.roi,
                             compression=args.compression)
         print(f"recording {out} from the {cfg.name}" + (" (Ctrl-C stops)" if args.duration is None else ""), flush=True)
-        status = None
-        for status in recorder.run(duration_s=args.duration, stop_event=stop):
-            if tty:
+        final = []
+
+        def show(event) -> None:
+            status = event.detail
+            if event.final:
+                final.append(event)
+            elif tty:
                 print("\r" + status.line()[:200].ljust(200), end="", flush=True)
             elif not args.quiet and int(status.elapsed_s * 2) % 10 == 0:
                 print(status.line(), flush=True)
+
+        status = run_to_end(recorder.run(duration_s=args.duration, stop=stop), show)
         if tty:
             print()
-    _print_summary(out, status)
+    if final:
+        print(final[-1].message)
     if status is not None and status.error:
         raise RecordingError(f"{out}: recording stopped early: {status.error}; the file keeps everything written before")
     return 0
-
-
-def _print_summary(out: Path, status) -> None:
-    if status is None:
-        return
-    print(f"stopped ({status.stop_reason}) after {status.elapsed_s:.1f} s; {out} {out.stat().st_size / 1e6:.1f} MB")
-    for s in status.streams.values():
-        lost = s.dropped + s.queue_drops
-        extra = f", {s.crc_errors} CRC errors" if s.crc_errors else ""
-        extra += f", {s.reconnects} reconnects" if s.reconnects else ""
-        print(f"  {s.name:<6} {s.written:>8} written of {s.received:>8} received, {lost} lost{extra}  [{s.source}]")
 
 
 def recover(args) -> int:

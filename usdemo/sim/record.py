@@ -104,19 +104,19 @@ def simulate_recording(path: str | Path, cfg: SimulateConfig, stop=None) -> Job[
                                      "ft_nm": FT_NOISE_NM if cfg.noise else 0.0}),
         )
         writer.event(0, "start", f"simulated scan of {subject.pseudonym}, seed {cfg.seed}")
-        done = 0
+        done, stopped = 0, False
         yield Progress("step", step=done, steps=total)  # the file exists from here on
         for start in np.arange(0.0, cfg.seconds + 1e-9, CHUNK_S):
             if should_stop(stop):
+                stopped = True
                 break
-            stop = start + CHUNK_S
-            _write_pose_force(writer, demo, t_imu, t_ft, start, stop, rng, cfg.noise)
-            idx = np.flatnonzero((t_video >= start) & (t_video < stop))
+            end = start + CHUNK_S
+            _write_pose_force(writer, demo, t_imu, t_ft, start, end, rng, cfg.noise)
+            idx = np.flatnonzero((t_video >= start) & (t_video < end))
             if len(idx):
                 _write_frames(writer, demo, phantom, t_video, idx, (h, w))
                 done += len(idx)
                 yield Progress("step", step=done, steps=total)
-        stopped = should_stop(stop)
         end_s = float(t_video[done - 1]) if stopped and done else cfg.seconds
         writer.event(int(round(end_s * 1e9)), "stop", "stopped" if stopped else "end of simulated scan")
     path = Path(path)
