@@ -106,10 +106,12 @@ def run_to_end(job: Generator[Progress, None, R], on_progress: Callable[[Progres
 
 
 def run_in_terminal(job: Generator[Progress, None, R], desc: str = "", unit: str = "it",
-                    stream=None, on_progress: Callable[[Progress], None] | None = None) -> R:
+                    stream=None, on_progress: Callable[[Progress], None] | None = None,
+                    kinds: tuple[str, ...] | None = None) -> R:
     """Drive a job with a tqdm progress bar on a terminal (none when not a tty).
 
-    One bar per stage; its total follows ``steps``. Returns the job's result. A
+    One bar per stage; its total follows ``steps``; ``kinds`` limits the bars to records
+    of those kinds (the others only reach ``on_progress``). Returns the job's result. A
     KeyboardInterrupt closes the generator (so its ``finally`` blocks run) and is re-raised.
     """
     from tqdm import tqdm
@@ -126,7 +128,7 @@ def run_in_terminal(job: Generator[Progress, None, R], desc: str = "", unit: str
                 return end.value
             if on_progress is not None:
                 on_progress(event)
-            if not show or event.final:
+            if not show or event.final or (kinds is not None and event.kind not in kinds):
                 continue
             key = (event.stage, event.epoch, event.kind)
             if key != bar_key:

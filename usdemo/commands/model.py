@@ -7,8 +7,8 @@ subcommands and the handlers import the model code only when they run.
 from __future__ import annotations
 
 import argparse
+import io
 import json
-import math
 import os
 import sys
 
@@ -16,6 +16,9 @@ from tqdm import tqdm
 
 from usdemo.commands.argtypes import number
 from usdemo.errors import ConfigError
+from usdemo.jobs import run_in_terminal
+
+BAR_KINDS = ("load", "step", "eval")  # the records a progress bar follows
 
 VARIANT_CHOICES = ("net1", "net2", "net3", "net4")
 BACKBONE_CHOICES = ("vgg16", "vgg16_bn", "small")
@@ -126,137 +129,60 @@ def _is_main_process() -> bool:
     return int(os.environ.get("RANK", "0")) == 0
 
 
-def _fmt(v) -> str:
-    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
-
-
-class _Bars:
-    """tqdm bars for a stream of Progress events (one bar per epoch / loading / evaluation pass)."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
-        self.bar = None
-        self.key = None
-
-    def update(self, event) -> None:
-        if not self.enabled or event.kind not in ("load", "step", "eval"):
-            return
-        key = (event.kind, event.stage, event.epoch)
-        if key != self.key:
-            self.close()
-            self.key = key
-            desc = {"load": "reading frames", "eval": f"{event.stage or 'evaluate'}"}.get(
-                event.kind, f"{event.stage} {event.epoch}/{event.epochs}")
-            self.bar = tqdm(total=event.steps, desc=desc, unit="batch" if event.kind != "load" else "frame",
-                            leave=False, dynamic_ncols=True)
-        self.bar.n = event.step
-        if event.kind == "step":
-            self.bar.set_postfix(loss=f"{event.loss:.4f}", refresh=False)
-        self.bar.refresh()
-
-    def write(self, text: str) -> None:
-        if self.bar is not None:
-            self.bar.clear()
-        print(text, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-        self.bar = self.key = None
-
-
-def _epoch_line(event) -> str:
-    m = event.metrics
-    return (f"{event.stage:>5} epoch {event.epoch}/{event.epochs}: loss {_fmt(m.get('train_loss'))}, "
-            f"train acc {_fmt(m.get('train_accuracy'))}, val acc {_fmt(m.get('val_accuracy'))}, "
-            f"balanced {_fmt(m.get('val_balanced_accuracy'))}, ROC-AUC {_fmt(m.get('val_roc_auc'))} "
-            f"({m.get('samples_per_s', 0):.0f} samples/s)")
+def _terminal(enabled: bool = True):
+    """Where the progress bars go: the terminal's stderr, or nowhere (another DDP rank)."""
+    return sys.stderr if enabled else io.StringIO()
 
 
 def train(args) -> int:
+    from usdemo.model.report import epoch_line, training_summary
     from usdemo.model.train import fit
 
     cfg = _config_from_args(args)
     main = _is_main_process()
-    bars = _Bars(main and sys.stderr.isatty())
-    result = None
-    try:
-        for event in fit(cfg):
-            bars.update(event)
-            if not main:
-                continue
-            if event.kind == "epoch":
-                bars.write(_epoch_line(event))
-            elif event.kind in ("done", "stopped"):
-                result = event.result
-    finally:
-        bars.close()
+
+    def show(event) -> None:
+        if main and event.kind == "epoch":
+            tqdm.write(epoch_line(event))
+
+    result = run_in_terminal(fit(cfg), unit="batch", stream=_terminal(main), on_progress=show, kinds=BAR_KINDS)
     if main and result is not None:
-        split = result.split
-        held = ", ".join(split["val_subjects"]) or "none"
-        print(f"split: {split['kind']}; train subjects {', '.join(split['train_subjects'])}; validation {held}")
-        if split["leaky"]:
-            print("note: random frame split: validation frames have near copies in training (leaky); numbers are optimistic")
-        if result.best:
-            print(f"best epoch {result.best_epoch}: val balanced accuracy {_fmt(result.best_metrics.get('val_balanced_accuracy'))}"
-                  f" -> {result.best}")
-        print(f"run folder: {result.out}")
+        for line in training_summary(result):
+            print(line)
     return 0
 
 
 def evaluate(args) -> int:
     from usdemo.model.evaluate import evaluate as run_evaluation
     from usdemo.model.metrics import jsonable
+    from usdemo.model.report import evaluation_summary
 
-    bars = _Bars(sys.stderr.isatty())
-    result = None
-    try:
-        for event in run_evaluation(args.checkpoint, args.data, labels=args.labels, device=args.device,
-                                    batch_size=args.batch_size):
-            bars.update(event)
-            if event.kind == "done":
-                result = event.result
-    finally:
-        bars.close()
+    job = run_evaluation(args.checkpoint, args.data, labels=args.labels, device=args.device, batch_size=args.batch_size)
+    result = run_in_terminal(job, desc="evaluate", unit="batch", kinds=BAR_KINDS)
     if args.json:
         print(json.dumps(jsonable(result), indent=2))
         return 0
-    print(f"{result['checkpoint']}: {result['variant']} / {result['backbone']} {result['image_size']}px, "
-          f"{result['n']} labelled frames from {result['recordings']} recording(s), labels {', '.join(result['label_sources'])}")
-    print(f"accuracy {_fmt(result['accuracy'])}  balanced {_fmt(result['balanced_accuracy'])}  "
-          f"ROC-AUC {_fmt(result['roc_auc'])}  F1 {_fmt(result['f1'])}  ECE {_fmt(result['ece'])}")
-    (tn, fp), (fn, tp) = result["confusion"]
-    print(f"confusion (rows true bad/good, columns predicted bad/good): [[{tn}, {fp}], [{fn}, {tp}]]")
-    for subject, m in result["per_subject"].items():
-        print(f"  {subject}: n {m['n']}, accuracy {_fmt(m['accuracy'])}, balanced {_fmt(m['balanced_accuracy'])}, "
-              f"ROC-AUC {_fmt(m['roc_auc'])}")
-    if result["leaky"]:
-        print(f"note: subject(s) {', '.join(result['subjects_seen_in_training'])} were in the training set: "
-              "these numbers are optimistic")
+    for line in evaluation_summary(result):
+        print(line)
     return 0
 
 
 def ablate(args) -> int:
     from usdemo.model.ablation import ablate as run_ablation
     from usdemo.model.config import TrainConfig
+    from usdemo.model.report import ablation_run_line, ablation_summary
 
     given = _given(args)
     cfg = TrainConfig(data=list(args.data), out=args.out, **given)
-    bars = _Bars(sys.stderr.isatty())
-    result = None
-    try:
-        for event in run_ablation(cfg, runs=args.runs, variants=tuple(args.variants)):
-            bars.update(event)
-            if event.kind == "run":
-                m = event.result.last_metrics
-                bars.write(f"{event.stage}: train acc {_fmt(m.get('train_accuracy'))}, "
-                           f"val acc {_fmt(m.get('val_accuracy'))}")
-            elif event.kind in ("done", "stopped"):
-                result = event.result
-    finally:
-        bars.close()
-    print(result.table)
-    print(f"wrote {args.out}/ablation.csv, ablation.json, ablation.md" + (", ablation.png" if result.chart else ""))
+
+    def show(event) -> None:
+        if event.kind == "run":
+            tqdm.write(ablation_run_line(event))
+
+    result = run_in_terminal(run_ablation(cfg, runs=args.runs, variants=tuple(args.variants)), unit="batch",
+                             on_progress=show, kinds=BAR_KINDS)
+    for line in ablation_summary(result, args.out):
+        print(line)
     return 0
 
 
