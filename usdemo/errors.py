@@ -24,3 +24,10 @@ class DeviceError(UsdemoError):
 
 class ConfigError(UsdemoError):
     """A configuration (rig file, training config, CLI option) is invalid."""
+
+
+def describe(exc: BaseException) -> str:
+    """The one line a user sees for an error: the message of ours, a labelled bug otherwise."""
+    if isinstance(exc, UsdemoError):
+        return str(exc)
+    return f"internal error: {type(exc).__name__}: {exc} (see the log)"

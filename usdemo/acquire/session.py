@@ -24,7 +24,7 @@ import numpy as np
 from usdemo.acquire.acquisition import Acquisition, StreamStatus
 from usdemo.acquire.recorder import Recorder, RecorderStatus
 from usdemo.acquire.rig import Rig, RigConfig, simulated_config
-from usdemo.errors import DeviceError, RecordingError, UsdemoError
+from usdemo.errors import DeviceError, RecordingError, UsdemoError, describe
 from usdemo.acquire.health import STREAM_TITLES, Health, HealthTracker
 from usdemo.study import Study
 
@@ -59,13 +59,6 @@ class _Job:
             self.result = self.work()
         except BaseException as exc:  # handed to the GUI thread by poll(), never lost
             self.exc = exc
-
-
-def describe(exc: BaseException) -> str:
-    """The one line a user sees for an error: the message of ours, a labelled bug otherwise."""
-    if isinstance(exc, UsdemoError):
-        return str(exc)
-    return f"internal error: {type(exc).__name__}: {exc} (see the log)"
 
 
 class RigSession:

@@ -1,0 +1,93 @@
+"""gui/worker.py: any job runs off the GUI thread; its records, result or error arrive as queued signals."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from usdemo.errors import ConfigError
+from usdemo.gui.worker import JobWorker
+from usdemo.jobs import Progress, should_stop
+
+
+def counting_job(n, gate=None, seen_threads=None):
+    def make(stop):
+        def job():
+            done = 0
+            for k in range(n):
+                if seen_threads is not None:
+                    seen_threads.add(threading.get_ident())
+                if gate is not None and k == 1:
+                    gate.wait(10)  # the test stops the job while it is here
+                if should_stop(stop):
+                    yield Progress("stopped", step=done, steps=n, result=done)
+                    return done
+                done += 1
+                yield Progress("step", step=done, steps=n)
+            yield Progress("done", step=done, steps=n, result=done)
+            return done
+        return job()
+    return make
+
+
+def test_records_and_result_arrive_in_the_gui_thread(qtbot):
+    threads = set()
+    worker = JobWorker(counting_job(5, seen_threads=threads), name="count")
+    records, gui_threads = [], set()
+
+    def got(record):
+        records.append(record)
+        gui_threads.add(threading.get_ident())
+
+    worker.progress.connect(got)
+    with qtbot.waitSignal(worker.finished, timeout=10000) as finished:
+        worker.start()
+    assert finished.args == [5]
+    assert [r.step for r in records] == [1, 2, 3, 4, 5, 5] and records[-1].kind == "done"
+    assert gui_threads == {threading.get_ident()} and threading.get_ident() not in threads
+    assert worker.close()
+
+
+def test_stop_ends_the_job_with_what_it_did(qtbot):
+    gate = threading.Event()
+    worker = JobWorker(counting_job(100, gate=gate))
+    records = []
+    worker.progress.connect(records.append)
+    worker.start()
+    qtbot.waitUntil(lambda: len(records) == 1, timeout=10000)
+    worker.stop()
+    with qtbot.waitSignal(worker.finished, timeout=10000) as finished:
+        gate.set()
+    assert finished.args == [1] and records[-1].kind == "stopped"
+    assert worker.stop_flag.reason == "stopped by user"
+
+
+@pytest.mark.parametrize("exc, message", [
+    (ConfigError("bad option; fix it"), "bad option; fix it"),
+    (ValueError("boom"), "internal error: ValueError: boom (see the log)"),
+])
+def test_a_failing_job_sends_one_line(qtbot, caplog, exc, message):
+    def make(stop):
+        yield Progress("step", step=1, steps=2)
+        raise exc
+
+    worker = JobWorker(make, name="broken")
+    finished = []
+    worker.finished.connect(finished.append)
+    with qtbot.waitSignal(worker.failed, timeout=10000) as failed:
+        worker.start()
+    assert failed.args == [message] and finished == []
+    assert worker.close()
+
+
+def test_close_stops_a_running_job_and_waits(qtbot):
+    gate = threading.Event()
+    worker = JobWorker(counting_job(100, gate=gate))
+    worker.start()
+    qtbot.waitUntil(lambda: worker.running, timeout=10000)
+    threading.Timer(0.0, gate.set).start()
+    assert worker.close(timeout=10)
+    assert not worker.running
+    with pytest.raises(RuntimeError):
+        worker.start()

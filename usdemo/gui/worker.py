@@ -1,0 +1,81 @@
+"""Runs any job (usdemo.jobs) off the GUI thread and reports it through queued signals.
+
+A :class:`JobWorker` takes a function that makes the job from a stop flag, runs the
+generator in a thread of its own and re-emits what it yields in the GUI thread:
+``progress(Progress)`` for every record, then exactly one of ``finished(result)`` or
+``failed(message)`` (the one-line message a user sees; a bug's traceback goes to the
+log). :meth:`stop` asks the job to stop at its next step (it then finishes with what it
+did); :meth:`close` stops it and waits for the thread, for a tab that is closing.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any, Callable
+
+from PySide6.QtCore import QObject, Qt, Signal
+
+from usdemo.errors import UsdemoError, describe
+from usdemo.jobs import Job, StopFlag
+
+log = logging.getLogger(__name__)
+
+
+class JobWorker(QObject):
+    progress = Signal(object)  # a usdemo.jobs.Progress record
+    finished = Signal(object)  # the job's result
+    failed = Signal(str)  # the one line a user sees
+
+    # Emitted from the job's thread; connected queued, so the public signals fire in the GUI thread.
+    _from_thread = Signal(str, object)
+
+    def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None):
+        super().__init__(parent)
+        self._make_job = make_job
+        self.name = name
+        self.stop_flag = StopFlag()
+        self._thread: threading.Thread | None = None
+        self._from_thread.connect(self._deliver, Qt.QueuedConnection)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError(f"the {self.name} worker was started already; make a new one")
+        self._thread = threading.Thread(target=self._run, name=f"usdemo-{self.name}", daemon=True)
+        self._thread.start()
+
+    def stop(self, reason: str = "stopped by user") -> None:
+        """Ask the job to stop at its next step; it then finishes with what it did."""
+        self.stop_flag.set(reason)
+
+    def close(self, timeout: float | None = 10.0) -> bool:
+        """Stop the job and wait for its thread; True when it has ended."""
+        self.stop()
+        if self._thread is None:
+            return True
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def _run(self) -> None:
+        try:
+            job = self._make_job(self.stop_flag)
+            while True:
+                try:
+                    record = next(job)
+                except StopIteration as end:
+                    result: Any = end.value
+                    break
+                self._from_thread.emit("progress", record)
+        except Exception as exc:
+            if not isinstance(exc, UsdemoError):
+                log.error("the %s failed", self.name, exc_info=exc)
+            self._from_thread.emit("failed", describe(exc))
+            return
+        self._from_thread.emit("finished", result)
+
+    def _deliver(self, what: str, value: object) -> None:
+        {"progress": self.progress, "finished": self.finished, "failed": self.failed}[what].emit(value)
