@@ -1,12 +1,9 @@
 """The window: three tabs, the study, and closing while a recording runs."""
 
-import sys
-
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QLabel, QMessageBox
+from PySide6.QtWidgets import QMessageBox
 
 from gui_helpers import small_rig, wait_recording, wait_running
-from usdemo.gui import main_window
 from usdemo.gui.main_window import MainWindow
 from usdemo.recording import Recording
 from usdemo.study import Study, recent_studies
@@ -49,44 +46,29 @@ def test_closing_while_recording_asks_then_leaves_a_valid_file(qtbot, study, mon
         assert stop and stop[0].detail == "application closed"
 
 
-def test_three_tabs_and_honest_placeholders(qtbot, study, monkeypatch):
-    monkeypatch.setitem(sys.modules, main_window.ANNOTATE_MODULE, None)  # as if the module were not there
+def test_three_tabs_each_made_with_the_study(qtbot, study):
     window = open_window(qtbot, study, autostart=False)
     names = [window.tabs.tabText(i) for i in range(window.tabs.count())]
     assert names == ["Acquire", "Annotate", "Model"]
-    assert isinstance(window.annotate, QLabel) and "not part of this version" in window.annotate.text()
-    assert isinstance(window.model, QLabel) and "has not landed" in window.model.text()
+    assert [window.tabs.widget(i) for i in range(3)] == list(window.all_tabs())
+    assert all(tab.study is study for tab in (window.annotate, window.model))
+    assert window.acquire.session.study is study
+    text = window.model.text.text()
+    assert f"usdemo train {study.root}" in text and "usdemo evaluate" in text and "usdemo ablate" in text
+    assert not any(word in text.lower() for word in ("issue", "landed", "not part of this version"))
     window.show_tab("model")
     assert window.tabs.currentWidget() is window.model
     assert study.name in window.windowTitle()
 
 
-def test_the_annotate_tab_is_mounted_when_its_module_exists(qtbot, study, monkeypatch):
-    import types
-
-    from PySide6.QtCore import Signal
-    from PySide6.QtWidgets import QWidget
-
-    class FakeAnnotateTab(QWidget):
-        status = Signal(str)
-
-        def __init__(self, study, parent=None):
-            super().__init__(parent)
-            self.study = study
-            self.refreshed = 0
-
-        def refresh_recordings(self):
-            self.refreshed += 1
-
-    module = types.ModuleType(main_window.ANNOTATE_MODULE)
-    module.AnnotateTab = FakeAnnotateTab
-    monkeypatch.setitem(sys.modules, main_window.ANNOTATE_MODULE, module)
+def test_tab_messages_reach_the_status_bar_and_new_recordings_the_annotate_tab(qtbot, study, monkeypatch):
     window = open_window(qtbot, study, autostart=False)
-    assert isinstance(window.annotate, FakeAnnotateTab) and window.annotate.study is study
-    window.annotate.status.emit("3 of 120 frames labelled")
+    window.annotate.say("3 of 120 frames labelled")
     assert window.statusBar().currentMessage() == "3 of 120 frames labelled"
+    refreshed = []
+    monkeypatch.setattr(window.annotate, "refresh_recordings", lambda: refreshed.append(True))
     window.acquire.recording_saved.emit(str(study.recordings_dir / "S01_x.h5"))
-    assert window.annotate.refreshed == 1  # a new recording is offered for labelling at once
+    assert refreshed == [True]  # a new recording is offered for labelling at once
 
 
 def test_studies_are_remembered_and_switched(qtbot, study, tmp_path):
@@ -98,6 +80,8 @@ def test_studies_are_remembered_and_switched(qtbot, study, tmp_path):
     assert str(other.root) in listed and str(study.root) in listed
     window.switch_study(other.root, create=False)
     assert window.study.root == other.root and window.acquire.session.study.root == other.root
+    assert window.annotate.study.root == other.root and window.model.study.root == other.root
+    assert str(other.root) in window.model.text.text()
     assert "other" in window.windowTitle()
 
 

@@ -2,47 +2,38 @@
 
 from __future__ import annotations
 
-import importlib
 import logging
+from typing import Protocol
 
-from PySide6.QtCore import Qt
+from PySide6.QtCore import SignalInstance
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import QFileDialog, QLabel, QMainWindow, QMessageBox, QTabWidget, QWidget
+from PySide6.QtWidgets import QFileDialog, QMainWindow, QMessageBox, QTabWidget
 
 from usdemo.acquire.rig import RigConfig
 from usdemo.errors import UsdemoError
 from usdemo.gui.acquire.tab import AcquireTab
+from usdemo.gui.annotate.tab import AnnotateTab
+from usdemo.gui.model.tab import ModelTab
 from usdemo.study import Study, recent_studies
 
 log = logging.getLogger(__name__)
 
 TABS = ("acquire", "annotate", "model")
-ANNOTATE_MODULE = "usdemo.gui.annotate.tab"
 
 
-def _placeholder(text: str) -> QLabel:
-    label = QLabel(text)
-    label.setAlignment(Qt.AlignCenter)
-    label.setWordWrap(True)
-    label.setStyleSheet("font-size:13pt; color:#444; padding:40px;")
-    return label
+class Tab(Protocol):
+    """What the window asks of a tab (every tab is a QWidget made with the study)."""
 
+    message: SignalInstance  # (level, text): a line for the status bar
 
-def make_annotate_tab(study: Study) -> QWidget:
-    """The Annotate tab, or a plain note while its module is not there yet."""
-    try:
-        module = importlib.import_module(ANNOTATE_MODULE)
-    except ImportError as exc:
-        if exc.name != ANNOTATE_MODULE:
-            raise  # the tab exists but something it needs is broken: that is a bug to see
-        return _placeholder("Annotate: labelling frames good / bad is not part of this version yet.\n"
-                            "Its issue has not landed; recordings made here will be labelled there.")
-    return module.AnnotateTab(study)
+    def set_study(self, study: Study) -> None:
+        """Show another study (raises UsdemoError when the tab cannot let go of this one)."""
 
+    def recording_added(self, path: str) -> None:
+        """A recording was just saved into the study."""
 
-def make_model_tab() -> QWidget:
-    return _placeholder("Model: training and evaluating the image-quality model is not part of this version yet.\n"
-                        "Its issue has not landed.")
+    def shutdown(self) -> bool:
+        """The window closes: release what the tab holds; False keeps the window open."""
 
 
 class MainWindow(QMainWindow):
@@ -53,14 +44,12 @@ class MainWindow(QMainWindow):
         self.tabs.setDocumentMode(True)
         self.setCentralWidget(self.tabs)
         self.acquire = AcquireTab(study, rig_config, autostart=autostart)
-        self.acquire.message.connect(self.show_message)
+        self.annotate = AnnotateTab(study)
+        self.model = ModelTab(study)
+        for tab, title in zip(self.all_tabs(), ("Acquire", "Annotate", "Model")):
+            tab.message.connect(self.show_message)
+            self.tabs.addTab(tab, title)
         self.acquire.recording_saved.connect(self._recording_saved)
-        self.annotate = make_annotate_tab(study)
-        self._connect_annotate()
-        self.model = make_model_tab()
-        self.tabs.addTab(self.acquire, "Acquire")
-        self.tabs.addTab(self.annotate, "Annotate")
-        self.tabs.addTab(self.model, "Model")
         self._build_menus()
         self._set_title()
         self.resize(1280, 800)
@@ -112,32 +101,23 @@ class MainWindow(QMainWindow):
             self.show_message("error", str(exc))
             QMessageBox.warning(self, "Cannot open the study", str(exc))
             return
-        shutdown = getattr(self.annotate, "shutdown", None)
-        if shutdown is not None and not shutdown():
+        if not self.annotate.shutdown():
             return
         self.study = study
-        self.acquire.set_study(study)
-        index = self.tabs.indexOf(self.annotate)
-        self.tabs.removeTab(index)
-        self.annotate.deleteLater()
-        self.annotate = make_annotate_tab(study)
-        self._connect_annotate()
-        self.tabs.insertTab(index, self.annotate, "Annotate")
+        for tab in self.all_tabs():
+            tab.set_study(study)
         self._set_title()
         self.show_message("info", f"study {study.root}")
 
-    def _connect_annotate(self) -> None:
-        status = getattr(self.annotate, "status", None)
-        if status is not None:
-            status.connect(lambda text: self.show_message("info", text))
+    def all_tabs(self) -> tuple[Tab, ...]:
+        return (self.acquire, self.annotate, self.model)
 
     def _recording_saved(self, path: str) -> None:
-        refresh = getattr(self.annotate, "refresh_recordings", None)
-        if refresh is not None:
+        for tab in self.all_tabs():
             try:
-                refresh()  # the new recording is ready to label
+                tab.recording_added(path)  # the new recording is ready to label
             except Exception:
-                log.exception("the Annotate tab could not list the new recording")
+                log.exception("a tab could not take the new recording")
 
     def _set_title(self) -> None:
         self.setWindowTitle(f"usdemo — {self.study.name}  ({self.study.root})")
@@ -153,11 +133,8 @@ class MainWindow(QMainWindow):
     def closeEvent(self, event) -> None:
         # The Annotate tab first: cancelling there must not have stopped a recording already.
         for tab in (self.annotate, self.model, self.acquire):
-            shutdown = getattr(tab, "shutdown", None)
-            if shutdown is None:
-                continue
             try:
-                ok = shutdown()
+                ok = tab.shutdown()
             except Exception:
                 log.exception("closing a tab failed")
                 ok = True  # a broken tab must not hold the window (and a recording) hostage

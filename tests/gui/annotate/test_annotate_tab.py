@@ -147,7 +147,7 @@ def test_u_jumps_to_the_next_unlabelled_frame(qtbot, make_annotate):
     assert tab.session.cursor == 20
     tab.labels.set_range(20, 25, BAD)
     qtbot.keyClick(tab.frame_view, K.Key_U)
-    assert tab.session.cursor == 20 and "every frame is labelled" in tab.message.text()
+    assert tab.session.cursor == 20 and "every frame is labelled" in tab.message_label.text()
 
 
 def test_undo_and_redo_keys(qtbot, make_annotate):
@@ -204,7 +204,7 @@ def test_blind_by_default_and_review_shows_everyone(qtbot, make_annotate, labell
     assert titles == ["alice (you)", "sim-expert", "sim-novice", "sim-resident", "decisions: alice", "merged"]
     tab.session.go_to(0)
     assert "votes: alice 1 · sim-expert" in tab.detail.text()
-    assert "not blind" in tab.message.text()  # she had not finished her own labels
+    assert "not blind" in tab.message_label.text()  # she had not finished her own labels
     tab.review_box.setChecked(False)
     assert tab.timeline.lane_titles() == ["alice (you)"] and tab.detail.text() == ""
 
@@ -245,25 +245,25 @@ def test_next_unfinished_opens_the_next_recording_at_its_first_gap(qtbot, make_a
     assert tab.open_next_unfinished() == second  # first is done: the only unfinished one is this
     assert tab.session.cursor == 7 and tab.recording_box.currentText().startswith(second.name)
     tab.labels.set_range(7, 61, BAD)
-    assert tab.open_next_unfinished() is None and "every frame of every recording" in tab.message.text()
+    assert tab.open_next_unfinished() is None and "every frame of every recording" in tab.message_label.text()
     again = make_annotate(annotator="bob")  # bob has done nothing: his first recording
     assert again.recording_path == first and again.session.cursor == 0
 
 
 def test_user_errors_are_messages_not_tracebacks(qtbot, make_annotate, labelled_study):
     tab = make_annotate(annotator=None)
-    assert tab.session is None and "type your name" in tab.message.text()
+    assert tab.session is None and "type your name" in tab.message_label.text()
     qtbot.keyClick(tab.frame_view, K.Key_1)
-    assert "type your name" in tab.message.text()
+    assert "type your name" in tab.message_label.text()
     assert not tab.set_annotator("two words")
-    assert tab.annotator is None and "not allowed" in tab.message.text()
+    assert tab.annotator is None and "not allowed" in tab.message_label.text()
     assert tab.set_annotator("alice") and tab.session is not None
     qtbot.keyClick(tab.frame_view, K.Key_1)
     other = make_annotate(annotator="alice")  # the same person in a second window
-    assert other.session is None and "another window" in other.message.text()
+    assert other.session is None and "another window" in other.message_label.text()
     bad = labelled_study.recordings_dir / "broken.h5"
     bad.write_bytes(b"not a recording")
-    assert not tab.open_recording(bad) and "broken.h5" in tab.message.text()
+    assert not tab.open_recording(bad) and "broken.h5" in tab.message_label.text()
     assert tab.recording_path is not None and tab.recording_path.name != "broken.h5"
 
 

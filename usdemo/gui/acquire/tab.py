@@ -293,6 +293,9 @@ class AcquireTab(QWidget):
             raise UsdemoError("stop the recording before opening another study")
         self.session.study = study
 
+    def recording_added(self, path: str) -> None:
+        """This tab made the recording: the session already shows it."""
+
     def shutdown(self) -> bool:
         """Called when the window closes: False keeps the window open."""
         if self._closed:

@@ -45,14 +45,12 @@ class AnnotateTab(QWidget):
     """Label the frames of the study's recordings; see docs/annotation.md."""
 
     frame_shown = Signal(int)  # a frame was put on screen
-    status = Signal(str)  # a one-line message for the window's status bar
+    message = Signal(str, str)  # (level, text): a one-line message for the window's status bar
 
     def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "process"):
         super().__init__(parent)
         self.study = study
-        self.workspace = AnnotationWorkspace(study)
-        self.workspace.session_opened.connect(self._connect)
-        self.store = self.workspace.store
+        self._new_workspace(study)
         self._budget = cache_budget_bytes
         self._decoder = decoder
         self.cache: FrameCache | None = None
@@ -70,6 +68,14 @@ class AnnotateTab(QWidget):
         self._review_timer = QTimer(self)
         self._review_timer.setInterval(REVIEW_POLL_MS)
         self._review_timer.timeout.connect(self._poll_review)
+        self._start(annotator)
+
+    def _new_workspace(self, study) -> None:
+        self.workspace = AnnotationWorkspace(study)
+        self.workspace.session_opened.connect(self._connect)
+        self.store = self.workspace.store
+
+    def _start(self, annotator: str | None) -> None:
         self.refresh_recordings()
         if annotator:
             self.set_annotator(annotator)
@@ -77,6 +83,19 @@ class AnnotateTab(QWidget):
             first = self.workspace.first_recording()
             if first is not None:
                 self.open_recording(first)
+
+    def set_study(self, study) -> None:
+        """Show another study's recordings, as a fresh tab would (nobody is labelling yet)."""
+        self.shutdown()
+        self.study = study
+        self._new_workspace(study)
+        self.name_edit.clear()
+        self._wanted = 0
+        self._start(None)
+
+    def recording_added(self, path: str) -> None:
+        """A recording was just saved into the study: offer it for labelling at once."""
+        self.refresh_recordings()
 
     # -- state (the workspace's) -----------------------------------------------------------
     @property
@@ -126,9 +145,9 @@ class AnnotateTab(QWidget):
         return self.workspace.decisions
 
     def say(self, text: str, error: bool = False) -> None:
-        self.message.setStyleSheet("color: #b00020;" if error else "color: #1b5e20;")
-        self.message.setText(text)
-        self.status.emit(text)
+        self.message_label.setStyleSheet("color: #b00020;" if error else "color: #1b5e20;")
+        self.message_label.setText(text)
+        self.message.emit("info", text)
 
     # -- who and what --------------------------------------------------------------------
     def set_annotator(self, name: str) -> bool:
