@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from usdemo.errors import ConfigError, RecordingError
+from usdemo.quaternion import canonical as canonical_quaternions
 
 LABEL_SOURCES = ("auto", "merged", "sim")
 
@@ -74,13 +75,6 @@ class LabelledFrames:
         for arr in (self.source, self.frame, self.label):
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()[:16]
-
-
-def canonical_quaternions(q: np.ndarray) -> np.ndarray:
-    """q and -q are one rotation: pick the sign with w >= 0."""
-    q = np.array(q, dtype=np.float32, copy=True)
-    q[q[:, 0] < 0] *= -1.0
-    return q
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,9 +23,9 @@ import threading
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from usdemo.errors import UsdemoError
+from usdemo.quaternion import pose_angles
 from usdemo.recording.decoder import DecoderProcess, make_pool, read_frame_into
 
 DEFAULT_BUDGET_BYTES = 256 * 1024 * 1024
@@ -59,7 +59,6 @@ class WindowReader:
 
     def __init__(self, recording):
         self._rec = recording
-        self._pose_ref: Rotation | None = None
 
     def read(self, t0: float, t1: float) -> tuple[SignalWindow, list[str]]:
         out, errors = SignalWindow(t0, t1), []
@@ -83,22 +82,9 @@ class WindowReader:
         return out, errors
 
     def _pose_degrees(self, stream, quat: np.ndarray) -> np.ndarray:
-        """Orientation as a rotation (rx, ry, rz in degrees) away from the recording's mean.
-
-        Four quaternion components near (1, 0, 0, 0) say little at a glance; how far
-        and about which axis the probe is tilted from where it usually is says more.
-        """
-        if self._pose_ref is None:
-            step = max(1, stream.n // 2000)
-            sample = np.asarray(stream.data[0:stream.n:step], dtype=np.float64)
-            sample = sample[np.isfinite(sample).all(axis=1) & (np.linalg.norm(sample, axis=1) > 0.5)]
-            self._pose_ref = Rotation.from_quat(sample, scalar_first=True).mean() if len(sample) else Rotation.identity()
-        ok = np.isfinite(quat).all(axis=1) & (np.linalg.norm(quat, axis=1) > 0.5)
-        out = np.full((len(quat), 3), np.nan)
-        if ok.any():
-            rot = self._pose_ref.inv() * Rotation.from_quat(quat[ok], scalar_first=True)
-            out[ok] = np.degrees(rot.as_rotvec())
-        return out
+        """Orientation as tilt, roll, pitch in degrees: the angles the Acquire tab shows live
+        (usdemo.quaternion.pose_angles), so the same probe reads the same in both tabs."""
+        return pose_angles(quat)
 
 
 class FrameCache:

@@ -18,6 +18,8 @@ import dataclasses
 
 import numpy as np
 
+from usdemo.quaternion import canonical, slerp
+
 
 @dataclasses.dataclass(frozen=True)
 class Bracket:
@@ -89,36 +91,12 @@ def bracket(t_query, t: np.ndarray) -> Bracket:
 
 def canonical_wxyz(q: np.ndarray) -> np.ndarray:
     """Unit quaternions with w >= 0 (q and -q are one rotation)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    return canonical(q, normalise=True)
 
 
 def slerp_prepared(b: Bracket, q_wxyz: np.ndarray) -> np.ndarray:
-    """Slerp between the bracketing quaternions (samples as :func:`prepare` returns them).
-
-    The closed form, vectorised over queries. scipy's ``Slerp``/``Rotation`` compute the
-    same thing through two rotation compositions per query, which take ~0.1 s each for
-    an hour of frames on a 2-core machine; this is several times faster and is checked
-    against ``scipy.spatial.transform.Slerp`` in the tests.
-    """
-    q0 = q_wxyz[b.i0].astype(np.float64)
-    q1 = q_wxyz[b.i1].astype(np.float64)
-    q0 /= np.linalg.norm(q0, axis=1, keepdims=True)
-    q1 /= np.linalg.norm(q1, axis=1, keepdims=True)
-    # q and -q are one rotation: turn q1 to q0's side so the path is the short one. This
-    # is what makes a sample followed by the other sign of nearly the same rotation
-    # interpolate correctly instead of through a half-turn.
-    q1 *= np.where(np.einsum("ij,ij->i", q0, q1) < 0, -1.0, 1.0)[:, None]
-    # Angle between the two 4-vectors, stable near 0 (arccos of the dot product is not).
-    theta = 2.0 * np.arctan2(np.linalg.norm(q1 - q0, axis=1), np.linalg.norm(q1 + q0, axis=1))
-    f = b.frac
-    # sin(a theta) / sin(theta) written with sinc, which is exact at theta = 0; theta is at
-    # most pi/2 here, so the denominator stays above 0.63.
-    denominator = np.sinc(theta / np.pi)
-    w0 = (1.0 - f) * np.sinc((1.0 - f) * theta / np.pi) / denominator
-    w1 = f * np.sinc(f * theta / np.pi) / denominator
-    return canonical_wxyz(w0[:, None] * q0 + w1[:, None] * q1)
+    """Slerp between the bracketing quaternions (samples as :func:`prepare` returns them)."""
+    return slerp(q_wxyz[b.i0], q_wxyz[b.i1], b.frac)
 
 
 def lerp_prepared(b: Bracket, x: np.ndarray) -> np.ndarray:

@@ -24,14 +24,14 @@ def frame_pattern(i: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def numbered(tmp_path_factory) -> Path:
-    """3 s: frames that say their index, 200 Hz pose turning about z, 1 kHz force ramping."""
+    """3 s: frames that say their index, 200 Hz pose rocking about x, 1 kHz force ramping."""
     path = tmp_path_factory.mktemp("cache") / "numbered.h5"
     with RecordingWriter(path, subject="S1", frame_shape=SHAPE, min_free_bytes=0) as w:
         t_video = (np.arange(N_FRAMES) * 1e9 / 30).astype(np.int64)
         w.append("video", np.stack([frame_pattern(i) for i in range(N_FRAMES)]), t_video)
         t_imu = np.arange(600) / 200.0
-        half = np.radians(10.0) * np.sin(2 * np.pi * t_imu / 1.5) / 2  # two whole turns: mean 0
-        quat = np.c_[np.cos(half), 0 * half, 0 * half, np.sin(half)].astype(np.float32)
+        half = np.radians(10.0) * np.sin(2 * np.pi * t_imu / 1.5) / 2  # +-10 degrees of roll
+        quat = np.c_[np.cos(half), np.sin(half), 0 * half, 0 * half].astype(np.float32)
         w.append("imu", quat, (t_imu * 1e9).astype(np.int64))
         t_ft = np.arange(3000) / 1000.0
         w.append("ft", np.c_[t_ft, -t_ft, 5 + t_ft, 0 * t_ft, 0 * t_ft, 0 * t_ft].astype(np.float32), (t_ft * 1e9).astype(np.int64))
@@ -97,15 +97,16 @@ def test_decoder_process_fills_the_cache_with_the_same_frames(numbered):
     assert np.array_equal(shown, frame_pattern(12))
 
 
-def test_window_pose_is_degrees_from_the_mean_orientation(numbered):
+def test_window_pose_is_tilt_roll_pitch_in_degrees(numbered):
     cache = FrameCache(Recording.open(numbered), decoder="thread")
     try:
         window, errors = cache._windows.read(0.0, 3.0)
         assert not errors
         t, pose = window.streams["imu"]
-        # The probe turns +-10 degrees about z around a mean of zero.
-        assert np.allclose(pose[:, 2], 10.0 * np.sin(2 * np.pi * t / 1.5), atol=0.1)
-        assert np.allclose(pose[:, :2], 0.0, atol=1e-3)
+        # The probe rocks +-10 degrees about x: that is roll, and as much tilt; no pitch.
+        roll = 10.0 * np.sin(2 * np.pi * t / 1.5)
+        assert np.allclose(pose[:, 1], roll, atol=0.1) and np.allclose(pose[:, 0], np.abs(roll), atol=0.1)
+        assert np.allclose(pose[:, 2], 0.0, atol=1e-3)
     finally:
         cache.close()
 

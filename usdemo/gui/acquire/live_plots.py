@@ -17,35 +17,14 @@ import time
 
 import numpy as np
 import pyqtgraph as pg
-from scipy.spatial.transform import Rotation
+
+from usdemo.quaternion import ANGLE_NAMES, pose_angles
 
 WINDOW_S = 10.0
 PLOT_BINS = 600  # min/max pairs across the window: more than the plot's width in pixels
 RGB = ("#d62728", "#2ca02c", "#1f77b4")  # x, y, z as on every axis triad
 QUAT_COLOURS = ("#444444",) + RGB
-
-
-def pose_angles(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(N, 3) degrees: tilt of the probe axis from vertical, then roll and pitch.
-
-    Tilt is the angle between the probe's z axis and the IMU reference's z axis (vertical
-    for a gravity-referenced IMU). Roll/pitch are the x/y angles of a z-y-x Euler
-    decomposition; yaw is left out because a 6-axis IMU's heading has no fixed reference.
-    """
-    q = np.asarray(quat_wxyz, dtype=np.float64)
-    if len(q) == 0:
-        return np.zeros((0, 3))
-    norm = np.linalg.norm(q, axis=1)
-    good = np.isfinite(norm) & (norm > 1e-6)
-    out = np.full((len(q), 3), np.nan)
-    if good.any():
-        rot = Rotation.from_quat(np.roll(q[good], -1, axis=1))  # scipy wants x, y, z, w
-        axis = rot.apply([0.0, 0.0, 1.0])
-        out[good, 0] = np.degrees(np.arccos(np.clip(axis[:, 2], -1.0, 1.0)))
-        euler = rot.as_euler("ZYX", degrees=True)
-        out[good, 1] = euler[:, 2]
-        out[good, 2] = euler[:, 1]
-    return out
+ANGLE_COLOURS = ("#7b2cbf",) + RGB[:2]  # tilt, roll, pitch: the same in the Annotate tab
 
 
 def peak_decimate(t_ns: np.ndarray, y: np.ndarray, bin_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +91,7 @@ class _Trace:
 
 
 class LivePlots(pg.GraphicsLayoutWidget):
-    """Force, torque, quaternion and tilt angles, stacked on one shared time axis."""
+    """Force, torque, quaternion and the pose angles (usdemo.quaternion), stacked on one shared time axis."""
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -123,7 +102,7 @@ class LivePlots(pg.GraphicsLayoutWidget):
             ("force", "Force", "N", ("Fx", "Fy", "Fz"), RGB, None, False),
             ("torque", "Torque", "N·m", ("Tx", "Ty", "Tz"), RGB, None, False),
             ("quat", "Pose", "quaternion", ("w", "x", "y", "z"), QUAT_COLOURS, (-1.0, 1.0), False),
-            ("angles", "Angles", "deg", ("tilt", "roll", "pitch"), ("#7b2cbf",) + RGB[:2], None, True),
+            ("angles", "Angles", "deg", ANGLE_NAMES, ANGLE_COLOURS, None, True),
         ]
         self.traces: dict[str, _Trace] = {}
         first = None

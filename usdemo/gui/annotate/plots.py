@@ -1,7 +1,7 @@
 """Force and pose plots under the frame, following the Annotate tab's cursor.
 
-Force is Fx, Fy, Fz in the probe frame; pose is the probe's rotation away from its mean
-orientation over the recording (a rotation vector in degrees: rx, ry, rz).
+Force is Fx, Fy, Fz in the probe frame; pose is tilt, roll and pitch in degrees, the one
+angle convention of :mod:`usdemo.quaternion` that the Acquire tab shows live too.
 
 The plots show a window of a few seconds around the cursor. Only that window's samples
 are read (by the frame cache's worker, off the GUI thread), with some margin either
@@ -17,11 +17,13 @@ import pyqtgraph as pg
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QGraphicsItem
 
+from usdemo.gui.acquire.live_plots import ANGLE_COLOURS
+from usdemo.quaternion import ANGLE_NAMES
 from usdemo.recording.frame_cache import SignalWindow
 
 DEFAULT_WINDOW_S = 10.0
 FORCE_CURVES = (("Fx", "#1f77b4"), ("Fy", "#2ca02c"), ("Fz", "#d62728"))
-POSE_CURVES = (("rx", "#1f77b4"), ("ry", "#2ca02c"), ("rz", "#d62728"))
+POSE_CURVES = tuple(zip(ANGLE_NAMES, ANGLE_COLOURS))
 AXIS_PEN = "#505050"
 AXIS_WIDTH = 58  # both plots' left axes equally wide, so their time axes line up
 
@@ -32,7 +34,7 @@ def _coloured(curves, unit: str) -> str:
 
 
 class SignalPlots(pg.GraphicsLayoutWidget):
-    """Contact force (N) and probe orientation (quaternion) against recording time."""
+    """Contact force (N) and probe orientation (tilt, roll, pitch in degrees) against recording time."""
 
     cursor_dragged = Signal(float)  # recording time (s) the user dragged a cursor line to
     window_wanted = Signal(float, float)  # read the samples between these times (s)
