@@ -189,7 +189,7 @@ class Acquisition:
 
     def __init__(self, devices: dict[str, Device], *, truth: dict[str, Callable[[Sample], int]] | None = None,
                  lag_ms: dict[str, float] | None = None, roi=None, queue_s: float = 4.0, preview_s: float = 10.0):
-        from usdemo.acquire.video import RoiControl
+        from usdemo.acquire.roi import RoiControl
 
         if not devices:
             raise DeviceError("no devices to record; configure a rig (see docs/rig.md) or use --simulate")

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
-from usdemo.acquire.video import FrameGapDetector, SampleQueue
+from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
 from usdemo.errors import ConfigError, DeviceError
 
 try:  # an optional extra: usdemo[igtl]

@@ -7,14 +7,14 @@ timestamp (``CAP_PROP_POS_MSEC``), counts dropped frames from timestamp gaps (Op
 does not expose the V4L2 sequence number), crops the region of interest and hands
 out RGB frames. An unplugged card is re-opened every ``retry_s`` seconds.
 
-The pieces that every video source shares live here too, so the simulated source and
-the OpenIGTLink source behave exactly like the real driver: :class:`RoiControl`,
-:class:`FrameGapDetector` and :class:`SampleQueue`.
+The pieces that every video source shares live beside it, so the simulated source and
+the OpenIGTLink source behave exactly like the real driver: the ROI in
+:mod:`usdemo.acquire.roi`, frame-gap counting and the frame queue in
+:mod:`usdemo.acquire.frame_queue`.
 """
 
 from __future__ import annotations
 
-import collections
 import os
 import sys
 import threading
@@ -24,10 +24,13 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from usdemo.acquire.device import Device, DeviceInfo, DeviceStats, Sample
+from usdemo.acquire.device import Device, DeviceInfo, Sample
+from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
+from usdemo.acquire.roi import Roi, RoiControl, RoiMixin
 from usdemo.errors import ConfigError, DeviceError
 
-Roi = tuple[int, int, int, int]  # x, y, width, height in pixels of the full frame
+__all__ = ["BACKENDS", "FrameGapDetector", "Roi", "RoiControl", "RoiMixin", "SampleQueue", "UvcCapture",
+           "configure_capture", "fourcc_text", "to_rgb"]
 
 BACKENDS = {
     "auto": None,
@@ -38,251 +41,6 @@ BACKENDS = {
     "msmf": cv2.CAP_MSMF,
     "avfoundation": cv2.CAP_AVFOUNDATION,
 }
-
-
-class RoiControl:
-    """The region of interest of a video source, safe to change from any thread.
-
-    The rule that keeps recordings consistent: while a recording *holds* the ROI
-    (:meth:`hold`), :meth:`set` does not change it; the new ROI is kept pending and
-    applied when the recording releases it. Outside a recording a new ROI applies to
-    the next frame, so the preview follows the user's edits live.
-    """
-
-    def __init__(self, roi: Sequence[int] | None = None):
-        self._lock = threading.Lock()
-        self._roi = _check_roi(roi)
-        self._pending: Roi | None = None
-        self.has_pending = False  # a new ROI waits for the recording to end (it may be None: full frame)
-        self.held = False
-        self._frame_hw: tuple[int, int] | None = None
-
-    def bind(self, frame_hw: tuple[int, int]) -> None:
-        """Tell the control the full frame size; the current ROI must fit in it."""
-        with self._lock:
-            _fit_roi(self._roi, frame_hw)
-            self._frame_hw = frame_hw
-
-    def set(self, roi: Sequence[int] | None) -> bool:
-        """Ask for a new ROI (None = full frame). True if it applies now, False if pending."""
-        checked = _check_roi(roi)
-        with self._lock:
-            if self._frame_hw is not None:
-                _fit_roi(checked, self._frame_hw)
-            if self.held:
-                self._pending, self.has_pending = checked, True
-                return False
-            self._roi = checked
-            return True
-
-    def hold(self) -> Roi | None:
-        """Freeze the ROI (a recording starts); returns the ROI in force."""
-        with self._lock:
-            self.held = True
-            return self._roi
-
-    def release(self) -> Roi | None:
-        """Unfreeze (the recording ended) and apply a pending ROI; returns the ROI in force."""
-        with self._lock:
-            self.held = False
-            if self.has_pending:
-                self._roi, self._pending, self.has_pending = self._pending, None, False
-            return self._roi
-
-    @property
-    def current(self) -> Roi | None:
-        return self._roi
-
-    @property
-    def pending(self) -> Roi | None:
-        """The ROI that will apply after the recording (see ``has_pending``)."""
-        return self._pending
-
-    def shape(self) -> tuple[int, int, int]:
-        """Shape of a cropped RGB frame."""
-        with self._lock:
-            if self._roi is not None:
-                return (self._roi[3], self._roi[2], 3)
-            if self._frame_hw is None:
-                raise DeviceError("the video frame size is not known until the source is open; open it first")
-            return (self._frame_hw[0], self._frame_hw[1], 3)
-
-    def apply(self, frame: np.ndarray) -> np.ndarray:
-        """Crop ``frame`` (a view, no copy)."""
-        roi = self._roi  # one read of the reference: a concurrent set() cannot tear it
-        if roi is None:
-            return frame
-        x, y, w, h = roi
-        return frame[y : y + h, x : x + w]
-
-
-def _check_roi(roi: Sequence[int] | None) -> Roi | None:
-    if roi is None:
-        return None
-    try:
-        values = tuple(int(v) for v in roi)
-    except (TypeError, ValueError):
-        raise ConfigError(f"ROI {roi!r} is not four integers; give it as x, y, width, height in pixels") from None
-    if len(values) != 4 or values[0] < 0 or values[1] < 0 or values[2] <= 0 or values[3] <= 0:
-        raise ConfigError(f"ROI {roi!r} is invalid; give x, y >= 0 and width, height > 0 in pixels")
-    return values  # type: ignore[return-value]
-
-
-def _fit_roi(roi: Roi | None, frame_hw: tuple[int, int]) -> None:
-    if roi is None:
-        return
-    x, y, w, h = roi
-    if x + w > frame_hw[1] or y + h > frame_hw[0]:
-        raise ConfigError(
-            f"ROI x={x} y={y} w={w} h={h} does not fit in the {frame_hw[1]}x{frame_hw[0]} frame; "
-            "pick a region inside the frame"
-        )
-
-
-class FrameGapDetector:
-    """Counts frames lost from gaps between successive frame times.
-
-    A gap longer than 1.5 frame periods means ``round(gap / period) - 1`` frames were
-    lost. The period is the nominal one unless the source clearly runs at another
-    rate: the first ``warmup`` intervals are held back and judged together (so a card
-    that reports 60 fps but delivers 30 is not charged with a false drop per frame),
-    and afterwards the recent intervals are judged on every frame. The estimate is a
-    low quantile of the intervals, not their median: losses only ever lengthen an
-    interval, so the short ones are the true period even when a quarter of the frames
-    go missing in a burst. A period more than 20 % off the nominal one is used instead
-    and sets :attr:`rate_mismatch`. A perfectly regular loss of every other frame is
-    indistinguishable from half the rate; the mismatch flag is what tells the user.
-    """
-
-    def __init__(self, nominal_fps: float | None, warmup: int = 8, window: int = 31):
-        self.nominal_period_s = 1.0 / nominal_fps if nominal_fps and nominal_fps > 0 else None
-        self.period_s = self.nominal_period_s
-        self.rate_mismatch = False
-        self._warmup = warmup
-        self._held: list[float] | None = []
-        self._window: collections.deque[float] = collections.deque(maxlen=window)
-        self._last: float | None = None
-
-    def reset(self) -> None:
-        """Forget the previous frame (after an intended pause, not a fault)."""
-        self._last = None
-
-    def update(self, t_s: float) -> int:
-        """Register a frame at time ``t_s`` (seconds); return frames lost just before it."""
-        last, self._last = self._last, t_s
-        if last is None:
-            return 0
-        dt = t_s - last
-        if dt <= 0.0:
-            return 0
-        self._window.append(dt)
-        if self._held is not None:
-            self._held.append(dt)
-            if len(self._held) < self._warmup:
-                return 0
-            held, self._held = self._held, None
-            self._judge(held)
-            return sum(self._lost(d) for d in held)
-        if len(self._window) == self._window.maxlen:
-            self._judge(self._window)
-        return self._lost(dt)
-
-    def _judge(self, intervals) -> None:
-        estimate = sorted(intervals)[len(intervals) // 5]
-        nominal = self.nominal_period_s
-        if nominal is not None and abs(estimate / nominal - 1.0) <= 0.2:
-            self.period_s, self.rate_mismatch = nominal, False
-        else:
-            self.period_s, self.rate_mismatch = estimate, nominal is not None
-
-    def _lost(self, dt: float) -> int:
-        if self.period_s is None or dt <= 1.5 * self.period_s:
-            return 0
-        return max(1, round(dt / self.period_s) - 1)
-
-
-class SampleQueue:
-    """Frames between the reader thread and ``read()``, bounded in bytes.
-
-    When the consumer falls behind by more than ``max_bytes``, the oldest frames are
-    discarded and counted as dropped, so memory stays bounded and the loss is visible.
-    """
-
-    def __init__(self, stats: DeviceStats, max_bytes: int):
-        self._stats = stats
-        self._max_bytes = max_bytes
-        self._items: collections.deque[Sample] = collections.deque()
-        self._bytes = 0
-        self._cond = threading.Condition()
-        self.discarded = 0
-
-    def put(self, sample: Sample) -> None:
-        with self._cond:
-            self._items.append(sample)
-            self._bytes += sample.data.nbytes
-            evicted = 0
-            while self._bytes > self._max_bytes and len(self._items) > 1:
-                self._bytes -= self._items.popleft().data.nbytes
-                evicted += 1
-            self._cond.notify_all()
-        if evicted:
-            self.discarded += evicted
-            self._stats.add(dropped=evicted, gaps=1)
-            self._stats.last_error = (
-                f"{self.discarded} frames discarded because nothing read them in time; read() more often"
-            )
-
-    def get_all(self, timeout: float) -> list[Sample]:
-        with self._cond:
-            if not self._items and timeout > 0:
-                self._cond.wait(timeout)
-            out = list(self._items)
-            self._items.clear()
-            self._bytes = 0
-            return out
-
-    def clear(self) -> None:
-        with self._cond:
-            self._items.clear()
-            self._bytes = 0
-
-
-class RoiMixin:
-    """``set_roi`` / ``hold_roi`` / ``release_roi`` for a video Device with a :class:`RoiControl`."""
-
-    _roi_ctl: RoiControl
-    _info: DeviceInfo | None
-
-    @property
-    def roi(self) -> Roi | None:
-        return self._roi_ctl.current
-
-    @property
-    def roi_control(self) -> RoiControl:
-        """The ROI state itself: ``held``, ``has_pending``, ``pending``."""
-        return self._roi_ctl
-
-    def set_roi(self, roi: Sequence[int] | None) -> bool:
-        """Change the ROI from any thread. True: applies from the next frame (and
-        ``info.shape`` follows). False: a recording holds the ROI; it applies when the
-        recording calls :meth:`release_roi`. Raises ConfigError if it does not fit the frame."""
-        applied = self._roi_ctl.set(roi)
-        if applied:
-            self._refresh_shape()
-        return applied
-
-    def hold_roi(self) -> Roi | None:
-        """Freeze the ROI for a recording; frames keep one shape until :meth:`release_roi`."""
-        return self._roi_ctl.hold()
-
-    def release_roi(self) -> Roi | None:
-        roi = self._roi_ctl.release()
-        self._refresh_shape()
-        return roi
-
-    def _refresh_shape(self) -> None:
-        if self._info is not None:
-            self._info.shape = self._roi_ctl.shape()
 
 
 def fourcc_text(code: float | int) -> str:

@@ -26,7 +26,8 @@ import cv2
 import numpy as np
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
-from usdemo.acquire.video import FrameGapDetector, RoiControl, RoiMixin, SampleQueue
+from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
+from usdemo.acquire.roi import RoiControl, RoiMixin
 from usdemo.errors import ConfigError
 from usdemo.jobs import Job, Progress, run_to_end, should_stop
 from usdemo.sim.devices.faults import Faults
