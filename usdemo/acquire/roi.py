@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from usdemo.acquire.device import DeviceInfo
-from usdemo.errors import ConfigError
+from usdemo.errors import ConfigError, DeviceError
 
 Roi = tuple[int, int, int, int]  # x, y, width, height in pixels of the full frame
 
