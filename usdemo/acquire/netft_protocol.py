@@ -1,7 +1,7 @@
 """The ATI Net F/T Raw Data Transfer (RDT) protocol: requests, records, status words.
 
 Pure functions and constants, no sockets, so the driver and the twin's tests share one
-definition of the bytes. See docs/netft.md and /work/shared/DEVICES.md.
+definition of the bytes. See docs/netft.md (the protocol as ATI documents it, and the twin).
 
 - Request, 8 bytes big-endian ``>HHI``: header 0x1234, command, sample count (0 = stream
   until stopped).

@@ -10,8 +10,8 @@ import numpy as np
 if TYPE_CHECKING:
     from usdemo.recording.reader import Recording, Stream
 
-# A sample interval longer than this many nominal periods counts as a gap (a frame
-# period gap of 1.5 is how dropped UVC frames are flagged: DEVICES.md).
+# A sample interval longer than this many nominal periods counts as a gap: the rule the
+# video drivers use for dropped frames (usdemo.acquire.frame_queue.FrameGapDetector).
 GAP_PERIODS = 1.5
 
 
