@@ -18,14 +18,14 @@ from usdemo.study import Study
 def model_commands(study: Study) -> list[tuple[str, str]]:
     """(what it does, the command) for the open study."""
     root = shlex.quote(str(study.root))
-    run = shlex.quote(str(study.root / "runs" / "quality"))
+    run = shlex.quote(str(study.runs_dir / "quality"))
     return [
         ("Train the quality model on this study's labelled recordings (one subject is held out for validation):",
          f"usdemo train {root} --out {run}"),
         ("Score the trained model on labelled recordings, overall and per subject:",
          f"usdemo evaluate {run}/best.pt {root}"),
         ("Compare the four networks of the paper (image with pose, force, both), several runs each:",
-         f"usdemo ablate {root} --out {shlex.quote(str(study.root / 'runs' / 'ablation'))}"),
+         f"usdemo ablate {root} --out {shlex.quote(str(study.runs_dir / "ablation"))}"),
     ]
 
 
