@@ -25,7 +25,7 @@ def model_commands(study: Study) -> list[tuple[str, str]]:
         ("Score the trained model on labelled recordings, overall and per subject:",
          f"usdemo evaluate {run}/best.pt {root}"),
         ("Compare the four networks of the paper (image with pose, force, both), several runs each:",
-         f"usdemo ablate {root} --out {shlex.quote(str(study.runs_dir / "ablation"))}"),
+         f"usdemo ablate {root} --out {shlex.quote(str(study.runs_dir / 'ablation'))}"),
     ]
 
 
