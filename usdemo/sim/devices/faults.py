@@ -26,6 +26,19 @@ class Faults:
     delay_max_ms: float = 0.0
     seed: int = 0
 
+    def unplugged_window_ns(self, t0_ns: int) -> tuple[int, int] | None:
+        """[start, end) host times (ns) the device is unplugged, for a scan starting at
+        ``t0_ns``; None when it never is. The one schedule every twin follows."""
+        if self.disconnect_at_s is None:
+            return None
+        start = int(t0_ns) + round(self.disconnect_at_s * 1e9)
+        return start, start + round(self.reconnect_after_s * 1e9)
+
+    def unplugged_at(self, t_ns: int, t0_ns: int) -> bool:
+        """Is the device unplugged at host time ``t_ns`` (scan started at ``t0_ns``)?"""
+        window = self.unplugged_window_ns(t0_ns)
+        return window is not None and window[0] <= t_ns < window[1]
+
     def rng(self, salt: int = 0) -> np.random.Generator:
         """A generator private to one twin (salt) so twins do not share draws."""
         return np.random.default_rng([self.seed, salt])

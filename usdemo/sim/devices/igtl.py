@@ -226,11 +226,7 @@ class IgtlTwin:
                 return False
 
     def _unplugged(self, t_ns: int) -> bool:
-        f = self.faults
-        if f.disconnect_at_s is None:
-            return False
-        elapsed = (t_ns - self.scan.t0_ns) * 1e-9
-        down = f.disconnect_at_s <= elapsed < f.disconnect_at_s + f.reconnect_after_s
+        down = self.faults.unplugged_at(t_ns, self.scan.t0_ns)
         if down and not self._down:
             self._down = True
             self._drop_client()

@@ -290,7 +290,8 @@ class ImuTwin:
         u = first * self.period_us
         seq = 0
         last_write = 0
-        unplug_ns = None if f.disconnect_at_s is None else self.scan.host_ns(f.disconnect_at_s)
+        window = f.unplugged_window_ns(self.scan.t0_ns)
+        unplug_ns = None if window is None else window[0]
         replug_ns = None
         if self.banner:
             self._write(self._banner_bytes())
@@ -300,7 +301,7 @@ class ImuTwin:
                 if not self._sleep_until(unplug_ns):
                     return
                 self._unplug()
-                replug_ns, unplug_ns = unplug_ns + round(f.reconnect_after_s * 1e9), None
+                replug_ns, unplug_ns = window[1], None
             if replug_ns is not None and (t >= replug_ns or self.reboot_on_reconnect):
                 # A rebooting board is off while unplugged: nothing happens until replug.
                 if not self._sleep_until(replug_ns):

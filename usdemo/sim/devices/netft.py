@@ -243,11 +243,7 @@ class NetFTTwin:
         return k
 
     def _disconnect_window(self) -> tuple[int, int] | None:
-        f = self.faults
-        if f.disconnect_at_s is None:
-            return None
-        start = self.scan.t0_ns + round(f.disconnect_at_s * 1e9)
-        return start, start + round(f.reconnect_after_s * 1e9)
+        return self.faults.unplugged_window_ns(self.scan.t0_ns)
 
     def _unreachable(self, now: int) -> bool:
         w = self._window

@@ -245,11 +245,7 @@ class SimVideoSource(RoiMixin, Device):
 
     # -- the card ---------------------------------------------------------------------
     def _unplugged(self, t_ns: int) -> bool:
-        f = self.faults
-        if f.disconnect_at_s is None:
-            return False
-        elapsed = (t_ns - self.scan.t0_ns) * 1e-9
-        return f.disconnect_at_s <= elapsed < f.disconnect_at_s + f.reconnect_after_s
+        return self.faults.unplugged_at(t_ns, self.scan.t0_ns)
 
     def _run(self) -> None:
         period_ns = 1e9 / self.fps
