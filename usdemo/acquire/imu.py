@@ -25,6 +25,7 @@ from usdemo.acquire.imu_protocol import (
     make_parser,
 )
 from usdemo.acquire.imu_sequence import SequenceTracker
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 
 # Bytes per sample on the wire, for the baud-rate check (CSV: a typical printed line).
@@ -82,8 +83,8 @@ class ImuSerial(Device):
         self._queue: collections.deque[Sample] = collections.deque()
         self._max_queue = max(10, int(max_queue_s * self.nominal_rate_hz))
         self._cond = threading.Condition()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._threads = DeviceThreads()
+        self._stop = self._threads.halt
         self._failure: BaseException | None = None
         self._counted = ParserCounts()  # the current parser's counts already accounted for
         # Parser counts over all connections, and more; every key exists from the start so
@@ -123,16 +124,14 @@ class ImuSerial(Device):
     def start(self) -> None:
         if self._info is None:
             raise DeviceError("the IMU is not open: call open() before start()")
-        if self._thread is not None:
+        if self._threads.started:
             return
-        self._stop.clear()
         self._tracker.reset()
-        self._thread = threading.Thread(target=self._run, name=f"imu-reader {self.port}", daemon=True)
-        self._thread.start()
+        self._threads.start((f"imu-reader {self.port}", self._run))
 
     def read(self, timeout: float = 0.1) -> list[Sample]:
         with self._cond:
-            if not self._queue and self._thread is not None:
+            if not self._queue and self._threads.started:
                 self._cond.wait(timeout)
             out = list(self._queue)
             self._queue.clear()
@@ -141,10 +140,8 @@ class ImuSerial(Device):
         return out
 
     def stop(self) -> None:
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            self._stop.set()
-            thread.join()
+        if self._threads.started:
+            self._threads.stop()
 
     def close(self) -> None:
         self.stop()

@@ -27,6 +27,7 @@ import numpy as np
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
 from usdemo.acquire.roi import Roi, RoiControl, RoiMixin
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 
 __all__ = ["BACKENDS", "FrameGapDetector", "Roi", "RoiControl", "RoiMixin", "SampleQueue", "UvcCapture",
@@ -154,8 +155,8 @@ class UvcCapture(RoiMixin, Device):
         self._cap = None
         self._full_hw: tuple[int, int] | None = None
         self._queue = SampleQueue(self.stats, int(max_buffer_mb * 2**20))
-        self._thread: threading.Thread | None = None
-        self._halt = threading.Event()
+        self._threads = DeviceThreads()
+        self._halt = self._threads.halt
         self._fatal: DeviceError | None = None
         self.finished = threading.Event()  # a file (without loop) reached its end
         self._seq = 0
@@ -192,20 +193,19 @@ class UvcCapture(RoiMixin, Device):
         self.open()
         if self._fatal is not None:
             raise self._fatal
-        if self._thread is not None and self._thread.is_alive():
+        if self._threads.running:
             return
         if self.finished.is_set():  # replay the file again, device_t continuing
             self._cap.release()
             self._cap, _ = self._connect(first=False)
             self._offset_ms = self._next_offset()
             self.finished.clear()
-        self._halt.clear()
+        self._threads.stop()  # a reader that ended on its own (a file played to its end)
         self._queue.clear()
         self._gaps = FrameGapDetector(self._info.nominal_rate_hz)
         self._anchor = None
         self.stats.connected = True
-        self._thread = threading.Thread(target=self._run, name=f"video {self._label}", daemon=True)
-        self._thread.start()
+        self._threads.start((f"video {self._label}", self._run))
 
     def read(self, timeout: float = 0.1) -> list[Sample]:
         if self._fatal is not None:
@@ -217,10 +217,7 @@ class UvcCapture(RoiMixin, Device):
         return self._queue.get_all(timeout)
 
     def stop(self) -> None:
-        self._halt.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._threads.stop()
 
     def close(self) -> None:
         self.stop()

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from usdemo.acquire.device import Sample
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError
 from usdemo.sim.devices.faults import Faults
 from usdemo.sim.devices.scan import SimulatedScan
@@ -94,8 +95,8 @@ class IgtlTwin:
         self._client: socket.socket | None = None
         self._down = False  # inside a Faults disconnect window: no client is served
         self._closing = False
-        self._halt = threading.Event()
-        self._threads: list[threading.Thread] = []
+        self._threads = DeviceThreads()
+        self._halt = self._threads.halt
         self._rng = {"video": self.faults.rng(salt=0x16710), "pose": self.faults.rng(salt=0x16711)}
         self._next = {"video": None, "pose": None}
         try:
@@ -146,22 +147,18 @@ class IgtlTwin:
 
     # -- life cycle ---------------------------------------------------------------------
     def start(self) -> None:
-        if self._threads:
+        if self._threads.started:
             return
-        self._halt.clear()
         now = time.monotonic_ns()
+        loops = []
         for name, rate, body in (("video", self.fps, self._video_loop), ("pose", self.pose_rate, self._pose_loop)):
             first = int(np.ceil((now - self.scan.t0_ns) * rate * 1e-9)) + 1
             self._next[name] = max(first, self._next[name] or 0)
-            t = threading.Thread(target=body, name=f"igtl twin {name}", daemon=True)
-            t.start()
-            self._threads.append(t)
+            loops.append((f"igtl twin {name}", body))
+        self._threads.start(*loops)
 
     def stop(self) -> None:
-        self._halt.set()
-        for t in self._threads:
-            t.join()
-        self._threads = []
+        self._threads.stop()
 
     def close(self) -> None:
         if self._closing:

@@ -27,6 +27,7 @@ import numpy as np
 
 from usdemo.acquire.device import Sample
 from usdemo.acquire.imu_protocol import DEVICE_CLOCK_WRAP, SYNC, encode_csv_line, encode_frame
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 from usdemo.sim.devices.faults import Faults
 from usdemo.sim.devices.scan import SimulatedScan
@@ -114,25 +115,21 @@ class ImuTwin:
         self._log_size = log_size
         self._lock = threading.Lock()
         self._counts = TwinCounts()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._threads = DeviceThreads()
+        self._stop = self._threads.halt
         self.error: BaseException | None = None  # what stopped the board thread, if anything
 
     # -- life cycle ----------------------------------------------------------------
 
     def start(self) -> "ImuTwin":
-        if self._thread is None:
+        if not self._threads.started:
             self._epochs.append(_Epoch(0, time.monotonic_ns(), None))
             self._plug()
-            self._thread = threading.Thread(target=self._run_guarded, name="imu-twin", daemon=True)
-            self._thread.start()
+            self._threads.start(("imu-twin", self._run_guarded))
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._threads.stop()
         self._unplug(count=False)
         if self._own_dir is not None:
             shutil.rmtree(self._own_dir, ignore_errors=True)

@@ -41,6 +41,7 @@ from usdemo.acquire.netft_protocol import (
     pack_records,
     unpack_request,
 )
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 from usdemo.sim.devices.faults import Faults
 from usdemo.sim.devices.scan import SimulatedScan
@@ -122,33 +123,28 @@ class NetFTTwin:
         self._n, self._remaining, self._k_next, self._k_stream0 = 1, None, 0, 0
         self._off = False
         self._window = self._disconnect_window()
-        self._halt = threading.Event()
+        self._threads = DeviceThreads()
+        self._halt = self._threads.halt
         self._udp = self._bind_udp(host, udp_port)
         self.host, self.udp_port = self._udp.getsockname()[:2]
         self._http = self._bind_http(host, http_port)
         self.http_port = self._http.server_address[1]
-        self._threads: list[threading.Thread] = []
 
     # ---- public -------------------------------------------------------------------------
 
     def start(self) -> "NetFTTwin":
-        if not self._threads:
-            self._threads = [
-                threading.Thread(target=self._serve_udp, name="netft-twin-udp", daemon=True),
-                threading.Thread(target=self._http.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True),
-            ]
-            for t in self._threads:
-                t.start()
+        if not self._threads.started and not self._halt.is_set():
+            self._threads.start(("netft-twin-udp", self._serve_udp),
+                                ("netft-twin-http", lambda: self._http.serve_forever(poll_interval=0.05)))
         return self
 
     def close(self) -> None:
         if self._halt.is_set():
             return
         self._halt.set()
-        if self._threads:
+        if self._threads.started:
             self._http.shutdown()
-        for t in self._threads:
-            t.join(timeout=2.0)
+        self._threads.stop(timeout=2.0)
         self._http.server_close()
         self._udp.close()
 

@@ -28,6 +28,7 @@ import numpy as np
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
 from usdemo.acquire.roi import RoiControl, RoiMixin
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError
 from usdemo.jobs import Job, Progress, run_to_end, should_stop
 from usdemo.sim.devices.faults import Faults
@@ -159,8 +160,8 @@ class SimVideoSource(RoiMixin, Device):
         self._roi_ctl = RoiControl(roi)
         self._info: DeviceInfo | None = None
         self._queue = SampleQueue(self.stats, int(max_buffer_mb * 2**20))
-        self._thread: threading.Thread | None = None
-        self._halt = threading.Event()
+        self._threads = DeviceThreads()
+        self._halt = self._threads.halt
         self._rng = self.faults.rng(salt=0x71DE0)
         self._seq = 0
         self._next_k: int | None = None
@@ -214,25 +215,21 @@ class SimVideoSource(RoiMixin, Device):
 
     def start(self) -> None:
         self.open()
-        if self._thread is not None and self._thread.is_alive():
+        if self._threads.running:
             return
-        self._halt.clear()
+        self._threads.stop()  # a renderer that ended on its own
         self._queue.clear()
         self._gaps.reset()
         # Begin a few frames ahead so the first one can be rendered before it is due.
         now_k = (time.monotonic_ns() - self.scan.t0_ns) * self.fps * 1e-9
         self._next_k = max(int(np.ceil(now_k)) + 2, self._next_k or 0)
-        self._thread = threading.Thread(target=self._run, name="sim video", daemon=True)
-        self._thread.start()
+        self._threads.start(("sim video", self._run))
 
     def read(self, timeout: float = 0.1) -> list[Sample]:
         return self._queue.get_all(timeout)
 
     def stop(self) -> None:
-        self._halt.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._threads.stop()
 
     def close(self) -> None:
         self.stop()
