@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 
 try:  # an optional extra: usdemo[igtl]
@@ -89,8 +90,8 @@ class IgtlSource:
         self._pose = IgtlPoseDevice(self, transform_device)
         self._lock = threading.Lock()
         self._users: set[_IgtlStream] = set()
-        self._thread: threading.Thread | None = None
-        self._halt = threading.Event()
+        self._threads = DeviceThreads()
+        self._halt = self._threads.halt
         self._sock: socket.socket | None = None
         self._connected_once = False
         self._returning = False
@@ -122,11 +123,9 @@ class IgtlSource:
     def _acquire(self, view: "_IgtlStream") -> None:
         with self._lock:
             self._users.add(view)
-            if self._thread is None:
-                self._halt.clear()
+            if not self._threads.started:
                 self._connected_once = self._returning = False
-                self._thread = threading.Thread(target=self._run, name=f"igtl {self.address}", daemon=True)
-                self._thread.start()
+                self._threads.start((f"igtl {self.address}", self._run))
         with self._state:
             self._state.wait_for(lambda: self.connected, timeout=self.connect_timeout_s)
             if self.connected:
@@ -140,17 +139,16 @@ class IgtlSource:
     def _release(self, view: "_IgtlStream") -> None:
         with self._lock:
             self._users.discard(view)
-            if self._users or self._thread is None:
+            if self._users or not self._threads.started:
                 return
-            thread, self._thread = self._thread, None
-            self._halt.set()
+            threads = self._threads.detach()
             sock = self._sock
         if sock is not None:
             try:
                 sock.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
-        thread.join()
+        self._threads.join(threads)
 
     def _views(self) -> list["_IgtlStream"]:
         with self._lock:

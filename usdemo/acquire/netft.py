@@ -34,6 +34,7 @@ from usdemo.acquire.netft_protocol import (
     parse_datagram,
 )
 from usdemo.acquire.netft_sequence import RdtSequencer
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 
 MODES = {"realtime": CMD_START_REALTIME, "buffered": CMD_START_BUFFERED}
@@ -91,8 +92,8 @@ class NetFT(Device):
         self.calibration: NetFTCalibration | None = None
         self.info: DeviceInfo | None = None
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._halt = threading.Event()
+        self._threads = DeviceThreads()
+        self._halt = self._threads.halt
         self._cond = threading.Condition()
         self._pending: collections.deque[NetFTSample] = collections.deque()
         self._streaming = False
@@ -151,13 +152,12 @@ class NetFT(Device):
         if self._streaming:
             return
         self._flush_socket()
-        self._halt.clear()
+        self._threads.stop()  # a receiver that ended on its own
         self._stopping = False
         self._streaming = True
         self._last_data_ns = 0
         self._send_start()
-        self._thread = threading.Thread(target=self._receive_loop, name=f"netft-{self.host}", daemon=True)
-        self._thread.start()
+        self._threads.start((f"netft-{self.host}", self._receive_loop))
 
     def read(self, timeout: float = 0.1) -> list[Sample]:
         if self._sock is None and not self._pending:
@@ -178,15 +178,12 @@ class NetFT(Device):
         # Datagrams already on the wire still arrive after the stop: keep receiving until
         # the line has been quiet for drain_s (at most 1 s), so none of them is lost.
         deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline and self._thread is not None and self._thread.is_alive():
+        while time.monotonic() < deadline and self._threads.running:
             quiet_s = (time.monotonic_ns() - max(self._last_data_ns, self._last_start_ns)) * 1e-9
             if quiet_s >= self.drain_s:
                 break
             time.sleep(min(0.01, self.drain_s))
-        self._halt.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self._thread = None
+        self._threads.stop(timeout=2.0)
         self._streaming = False
         self.stats.connected = False
 

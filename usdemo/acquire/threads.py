@@ -40,8 +40,16 @@ class DeviceThreads:
 
     def stop(self, timeout: float | None = None) -> bool:
         """Halt the loops and join them; True when every thread has ended."""
+        return self.join(self.detach(), timeout)
+
+    def detach(self) -> list[threading.Thread]:
+        """Halt the loops and forget them (a new start may follow); join what this returns."""
         self.halt.set()
         threads, self._threads = self._threads, []
+        return threads
+
+    @staticmethod
+    def join(threads: list[threading.Thread], timeout: float | None = None) -> bool:
         for thread in threads:
             if thread is not threading.current_thread():
                 thread.join(timeout)
