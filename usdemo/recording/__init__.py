@@ -2,7 +2,9 @@
 
 Write with :class:`RecordingWriter`, read with :meth:`Recording.open`, repair a file
 left by a crashed writer with :func:`recover`. :mod:`usdemo.recording.interp` resamples
-pose and force at arbitrary times without a file.
+pose and force at arbitrary times without a file. :mod:`usdemo.recording.frame_cache`
+decodes frames ahead of a cursor (in :mod:`usdemo.recording.decoder`'s helper process)
+for the Annotate tab.
 """
 
 from usdemo.recording import interp
