@@ -439,13 +439,18 @@ class NetFTTwin:
             _, _, payload, addr, kind, rdt = heapq.heappop(self._heap)
             if self._unreachable(now):
                 kind = "lost"
-            else:
-                try:
-                    self._udp.sendto(payload, addr)
-                except OSError:
-                    kind = "lost"  # the client's port is gone
+            # Into the ledger before the bytes leave: a reader that counts the datagram
+            # must find it there, however late this thread runs again.
             with self._lock:
+                index = len(self._ledger)
                 self._ledger.append(Sent(kind, addr, rdt, now))
+            if kind == "lost":
+                continue
+            try:
+                self._udp.sendto(payload, addr)
+            except OSError:  # the client's port is gone
+                with self._lock:
+                    self._ledger[index] = Sent("lost", addr, rdt, now)
 
 
 def run_twin(
