@@ -199,3 +199,23 @@ def test_roi_is_what_the_file_holds(tmp_path):
         assert r.frame_shape[:2] == (80, 100)
         roi = r.attrs["video_roi_xywh"]
         assert (json.loads(roi) if isinstance(roi, str) else list(roi)) == [10, 20, 100, 80]
+
+
+def test_recording_is_a_job_that_a_stop_flag_ends(tmp_path):
+    from usdemo.jobs import StopFlag
+
+    cfg = simulated_config(**SMALL)
+    flag = StopFlag()
+    records = []
+    with build_rig(cfg) as rig:
+        rec = Recorder(tmp_path / "stop.h5", rig.devices, subject="SIM-01", truth=rig.truth, preroll_s=0.2)
+        job = rec.run(duration_s=60.0, status_interval_s=0.1, stop=flag)
+        for record in job:
+            records.append(record)
+            if record.kind == "status":
+                flag.set()  # the first status: stop now, long before the minute
+    final = records[-1]
+    assert [r.kind for r in records[:-1]] == ["status"] and final.kind == "stopped"
+    assert final.result.stop_reason == "stopped by user" and final.result.elapsed_s < 30
+    assert final.message.splitlines()[0].startswith("stopped (stopped by user) after ")
+    assert all(f"  {name}" in final.message for name in ("video", "imu", "ft"))
