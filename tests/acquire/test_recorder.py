@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, simulated_config
+from usdemo.rig import build_rig, simulated_config
 from usdemo.errors import RecordingError
 from usdemo.recording import Recording
 
@@ -27,8 +27,9 @@ def _record(path, seconds=2.5, preroll_s=1.0, **sim):
     cfg = simulated_config(**SMALL, **sim)
     with build_rig(cfg) as rig:
         rec = Recorder(path, rig.devices, subject="SIM-01", truth=rig.truth, preroll_s=preroll_s)
-        statuses = list(rec.run(duration_s=seconds, status_interval_s=0.25))
-    return statuses[-1]
+        records = list(rec.run(duration_s=seconds, status_interval_s=0.25))
+    assert all(r.kind == "status" for r in records[:-1]) and records[-1].final
+    return records[-1].result
 
 
 def test_simulated_recording_is_complete_and_well_stamped(tmp_path):
@@ -198,3 +199,23 @@ def test_roi_is_what_the_file_holds(tmp_path):
         assert r.frame_shape[:2] == (80, 100)
         roi = r.attrs["video_roi_xywh"]
         assert (json.loads(roi) if isinstance(roi, str) else list(roi)) == [10, 20, 100, 80]
+
+
+def test_recording_is_a_job_that_a_stop_flag_ends(tmp_path):
+    from usdemo.jobs import StopFlag
+
+    cfg = simulated_config(**SMALL)
+    flag = StopFlag()
+    records = []
+    with build_rig(cfg) as rig:
+        rec = Recorder(tmp_path / "stop.h5", rig.devices, subject="SIM-01", truth=rig.truth, preroll_s=0.2)
+        job = rec.run(duration_s=60.0, status_interval_s=0.1, stop=flag)
+        for record in job:
+            records.append(record)
+            if record.kind == "status":
+                flag.set()  # the first status: stop now, long before the minute
+    final = records[-1]
+    assert [r.kind for r in records[:-1]] == ["status"] and final.kind == "stopped"
+    assert final.result.stop_reason == "stopped by user" and final.result.elapsed_s < 30
+    assert final.message.splitlines()[0].startswith("stopped (stopped by user) after ")
+    assert all(f"  {name}" in final.message for name in ("video", "imu", "ft"))

@@ -27,6 +27,7 @@ import numpy as np
 
 from usdemo.acquire.device import Sample
 from usdemo.acquire.imu_protocol import DEVICE_CLOCK_WRAP, SYNC, encode_csv_line, encode_frame
+from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError, DeviceError
 from usdemo.sim.devices.faults import Faults
 from usdemo.sim.devices.scan import SimulatedScan
@@ -114,25 +115,21 @@ class ImuTwin:
         self._log_size = log_size
         self._lock = threading.Lock()
         self._counts = TwinCounts()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._threads = DeviceThreads()
+        self._stop = self._threads.halt
         self.error: BaseException | None = None  # what stopped the board thread, if anything
 
     # -- life cycle ----------------------------------------------------------------
 
     def start(self) -> "ImuTwin":
-        if self._thread is None:
+        if not self._threads.started:
             self._epochs.append(_Epoch(0, time.monotonic_ns(), None))
             self._plug()
-            self._thread = threading.Thread(target=self._run_guarded, name="imu-twin", daemon=True)
-            self._thread.start()
+            self._threads.start(("imu-twin", self._run_guarded))
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        self._threads.stop()
         self._unplug(count=False)
         if self._own_dir is not None:
             shutil.rmtree(self._own_dir, ignore_errors=True)
@@ -290,7 +287,8 @@ class ImuTwin:
         u = first * self.period_us
         seq = 0
         last_write = 0
-        unplug_ns = None if f.disconnect_at_s is None else self.scan.host_ns(f.disconnect_at_s)
+        window = f.unplugged_window_ns(self.scan.t0_ns)
+        unplug_ns = None if window is None else window[0]
         replug_ns = None
         if self.banner:
             self._write(self._banner_bytes())
@@ -300,7 +298,7 @@ class ImuTwin:
                 if not self._sleep_until(unplug_ns):
                     return
                 self._unplug()
-                replug_ns, unplug_ns = unplug_ns + round(f.reconnect_after_s * 1e9), None
+                replug_ns, unplug_ns = window[1], None
             if replug_ns is not None and (t >= replug_ns or self.reboot_on_reconnect):
                 # A rebooting board is off while unplugged: nothing happens until replug.
                 if not self._sleep_until(replug_ns):

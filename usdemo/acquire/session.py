@@ -21,10 +21,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from usdemo.acquire.recorder import Acquisition, Recorder, RecorderStatus, StreamStatus
-from usdemo.acquire.rig import Rig, RigConfig, build_rig, simulated_config
-from usdemo.errors import DeviceError, RecordingError, UsdemoError
-from usdemo.gui.health import STREAM_TITLES, Health, HealthTracker
+from usdemo.acquire.acquisition import Acquisition, StreamStatus
+from usdemo.acquire.recorder import Recorder, RecorderStatus
+from usdemo.acquire.rig import Rig, RigConfig, simulated_config
+from usdemo.errors import DeviceError, RecordingError, UsdemoError, describe
+from usdemo.acquire.health import STREAM_TITLES, Health, HealthTracker
 from usdemo.study import Study
 
 log = logging.getLogger(__name__)
@@ -60,16 +61,16 @@ class _Job:
             self.exc = exc
 
 
-def describe(exc: BaseException) -> str:
-    """The one line a user sees for an error: the message of ours, a labelled bug otherwise."""
-    if isinstance(exc, UsdemoError):
-        return str(exc)
-    return f"internal error: {type(exc).__name__}: {exc} (see the log)"
-
-
 class RigSession:
-    def __init__(self, study: Study, config: RigConfig | None = None):
+    """The rig, the acquisition and the recording behind the Acquire tab.
+
+    ``build_rig`` turns a RigConfig into a Rig (``usdemo.rig.build_rig``: real drivers
+    and simulated twins); it is handed in so this package never imports the simulation.
+    """
+
+    def __init__(self, study: Study, config: RigConfig | None = None, *, build_rig: Callable[[RigConfig], Rig]):
         self.study = study
+        self._build_rig = build_rig
         self.config = config or simulated_config()
         self.rig: Rig | None = None
         self.acquisition: Acquisition | None = None
@@ -139,7 +140,7 @@ class RigSession:
 
         def work():
             _close(old_acq, old_rig)
-            rig = build_rig(cfg)
+            rig = self._build_rig(cfg)
             try:  # the rig file's ROI is where the editable one starts
                 acq = Acquisition(rig.devices, truth=rig.truth, lag_ms=cfg.lag_ms(), roi=rig.roi)
                 acq.start(skip_failed=True)

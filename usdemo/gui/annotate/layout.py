@@ -15,11 +15,11 @@ from PySide6.QtWidgets import (
     QCheckBox, QComboBox, QHBoxLayout, QLabel, QLineEdit, QProgressBar, QPushButton, QSplitter, QVBoxLayout, QWidget,
 )  # fmt: skip
 
-from usdemo.gui.annotate_keys import KEY_HELP
-from usdemo.gui.annotate_player import SPEEDS
-from usdemo.gui.annotate_plots import SignalPlots
-from usdemo.gui.annotate_review import ReviewPanel
-from usdemo.gui.annotate_timeline import LabelTimeline
+from usdemo.gui.annotate.keys import KEY_HELP
+from usdemo.gui.annotate.player import SPEEDS
+from usdemo.gui.annotate.plots import SignalPlots
+from usdemo.gui.annotate.review import ReviewPanel
+from usdemo.gui.annotate.timeline import LabelTimeline
 
 
 def setup_ui(tab) -> None:
@@ -87,8 +87,8 @@ def setup_ui(tab) -> None:
     tab.progress = QProgressBar()
     tab.progress.setTextVisible(True)
     tab.progress.setMaximumHeight(18)
-    tab.message = QLabel("")
-    tab.message.setWordWrap(True)
+    tab.message_label = QLabel("")
+    tab.message_label.setWordWrap(True)
     help_line = QLabel(KEY_HELP)
     help_line.setStyleSheet("color: #666;")
     help_line.setWordWrap(True)
@@ -124,7 +124,7 @@ def setup_ui(tab) -> None:
     layout = QVBoxLayout(tab)
     layout.addLayout(bar)
     layout.addWidget(tab.sides, 1)
-    layout.addWidget(tab.message)
+    layout.addWidget(tab.message_label)
     layout.addWidget(help_line)
     tab.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
     for widget in (tab.frame_view, tab.plots, tab.timeline, tab.review_panel.view, tab.progress):
