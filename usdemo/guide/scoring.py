@@ -1,0 +1,123 @@
+"""Scorers: Q(S_t, P', F') for a batch of candidates, the image embedded once per decision.
+
+Every candidate of one decision shares the current image S_t, so its 128-d embedding
+is computed once (:meth:`QualityNet.embed_image`) and the pose/force branch and head
+run for all candidates in one batch (:meth:`QualityNet.head_from_embedding`). The
+paper's way, the whole network per candidate, is :class:`FullForwardScorer`, kept for
+the benchmark and for the test that both give the same numbers.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+
+import numpy as np
+import torch
+
+from usdemo.model.frames import resize_frames
+
+
+class Scorer(abc.ABC):
+    """Scores candidates of one image: ``begin(image)`` once, then ``score`` any number of times.
+
+    ``evaluations`` counts the (P, F) pairs scored since construction; ``embed_s`` the
+    time spent on the last image.
+    """
+
+    name = "scorer"
+
+    def __init__(self):
+        self.evaluations = 0
+        self.embed_s = 0.0
+
+    @abc.abstractmethod
+    def begin(self, image: np.ndarray | None, context=None) -> None:
+        """Take the current image (H, W, 3) uint8 RGB; ``context`` is scorer-specific."""
+
+    @abc.abstractmethod
+    def _score(self, quats: np.ndarray, wrenches: np.ndarray) -> np.ndarray: ...
+
+    def score(self, quats: np.ndarray, wrenches: np.ndarray) -> np.ndarray:
+        """(K, 4) wxyz and (K, 6) -> (K,) quality in [0, 1]."""
+        quats, wrenches = np.atleast_2d(quats), np.atleast_2d(wrenches)
+        self.evaluations += len(quats)
+        return np.asarray(self._score(quats, wrenches), dtype=np.float64)
+
+
+def image_tensor(image: np.ndarray, size: int) -> torch.Tensor:
+    """One (H, W, 3) uint8 RGB frame -> (1, 3, size, size) float in [0, 1], resized as training does."""
+    pixels = resize_frames(np.asarray(image, dtype=np.uint8)[None], size)
+    return torch.from_numpy(pixels).float().div_(255.0)
+
+
+class ModelScorer(Scorer):
+    """The learned Q: p(good) of a :class:`QualityNet`, one embedding per image."""
+
+    name = "model"
+
+    def __init__(self, model, image_size: int | None = None, batch: int = 16384):
+        super().__init__()
+        self.model = model.eval()
+        self.image_size = int(image_size or model.encoder.preset.image_size)
+        self.batch = int(batch)
+        self._embedding: torch.Tensor | None = None
+
+    def begin(self, image, context=None) -> None:
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            self._embedding = self.model.embed_image(image_tensor(image, self.image_size))
+        self.embed_s = time.perf_counter() - t0
+
+    def _score(self, quats, wrenches):
+        if self._embedding is None:
+            raise RuntimeError("ModelScorer.score before begin(image)")
+        out = []
+        with torch.inference_mode():
+            for i in range(0, len(quats), self.batch):
+                p = torch.as_tensor(quats[i:i + self.batch], dtype=torch.float32)
+                f = torch.as_tensor(wrenches[i:i + self.batch], dtype=torch.float32)
+                logits = self.model.head_from_embedding(self._embedding, p, f)
+                out.append(torch.softmax(logits, dim=1)[:, 1].double().numpy())
+        return np.concatenate(out) if out else np.zeros(0)
+
+
+class FullForwardScorer(ModelScorer):
+    """The paper's way: the whole network (image encoder included) for every candidate."""
+
+    name = "full-forward"
+
+    def begin(self, image, context=None) -> None:
+        self._image = image_tensor(image, self.image_size)
+        self._embedding = None
+        self.embed_s = 0.0
+
+    def _score(self, quats, wrenches):
+        out = np.empty(len(quats))
+        with torch.inference_mode():
+            for i in range(len(quats)):
+                p = torch.as_tensor(quats[i:i + 1], dtype=torch.float32)
+                f = torch.as_tensor(wrenches[i:i + 1], dtype=torch.float32)
+                out[i] = float(torch.softmax(self.model(self._image, p, f), dim=1)[0, 1])
+        return out
+
+
+class FunctionScorer(Scorer):
+    """Any batched function of (quats, wrenches, context) -> quality; ignores the image.
+
+    The closed-loop oracle is one: the phantom's q* at the probe's true skin position,
+    which ``begin`` receives as ``context``.
+    """
+
+    def __init__(self, function, name: str = "function"):
+        super().__init__()
+        self.function = function
+        self.name = name
+        self._context = None
+
+    def begin(self, image, context=None) -> None:
+        self._context = context
+        self.embed_s = 0.0
+
+    def _score(self, quats, wrenches):
+        return self.function(quats, wrenches, self._context)
