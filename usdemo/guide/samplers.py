@@ -7,7 +7,9 @@
 - ``gmm``: a Gaussian mixture (scikit-learn) fitted to the demonstrations, sampled and
   conditioned on the bound by rejection (uniform draws fill in where the mixture has
   too little mass inside the bound, counted in ``info['fallback']``).
-- ``random``: one uniform draw within the bound, never scored for choosing (the baseline).
+- ``random``: one uniform draw within the bound, never scored for choosing (the baseline);
+- ``uniform``: N uniform draws within the bound, best Q wins (the paper's rule without
+  the demonstrations: what drawing from D adds).
 
 Each returns :class:`Candidates`; the decision applies the accept rule.
 """
@@ -25,7 +27,7 @@ from usdemo.guide.feasible import FeasibleSet, FeasibleSetError
 from usdemo.guide.geometry import Bound, ProbeState, quat_of, rotation, uniform_ball
 from usdemo.guide.scoring import Scorer
 
-SAMPLERS = ("paper", "cem", "gmm", "random")
+SAMPLERS = ("paper", "cem", "gmm", "random", "uniform")
 NEEDS_FEASIBLE_SET = ("paper", "gmm")
 
 
@@ -92,6 +94,16 @@ class RandomSampler(Sampler):
 
     def propose(self, current, scorer, bound, n, rng):
         quats, wrenches = uniform_in_bound(current, bound, 1, rng)
+        return self._scored(quats, wrenches, scorer)
+
+
+class UniformSampler(Sampler):
+    """N uniform draws in the bound, the best Q wins."""
+
+    name = "uniform"
+
+    def propose(self, current, scorer, bound, n, rng):
+        quats, wrenches = uniform_in_bound(current, bound, n, rng)
         return self._scored(quats, wrenches, scorer)
 
 
@@ -190,8 +202,10 @@ def make_sampler(name: str, feasible: FeasibleSet | None = None, seed: int = 0) 
         return GmmSampler(feasible, seed=seed)
     if name == "cem":
         return CemSampler()
+    if name == "uniform":
+        return UniformSampler()
     return RandomSampler()
 
 
-__all__ = ["SAMPLERS", "Candidates", "CemSampler", "GmmSampler", "PaperSampler", "RandomSampler", "Sampler",
+__all__ = ["SAMPLERS", "Candidates", "CemSampler", "GmmSampler", "PaperSampler", "RandomSampler", "Sampler", "UniformSampler",
            "make_sampler", "uniform_in_bound"]

@@ -392,6 +392,9 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
             if stage == "warm":
                 warm_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         result_report = (yield from _final_report(folder, data, split, settings, cfg, device)) if ctx.is_main else {}
+        if ctx.is_main and cfg.out:  # guidance's feasible sets D_P, D_F: training subjects only
+            from usdemo.guide.feasible import write_for_run
+            write_for_run(cfg.out, frames, split.train)
         ctx.barrier()
         if folder.best is None and cfg.out and (Path(cfg.out) / "best.pt").exists():
             folder.best = str(Path(cfg.out) / "best.pt")  # written by rank 0
