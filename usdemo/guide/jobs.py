@@ -1,7 +1,7 @@
 """Guidance as jobs (usdemo/jobs.py): a proposal for chosen frames of a recording.
 
-``guide_recording`` yields one ``step`` record per frame and returns a
-:class:`GuideRun`; the CLI drives it with ``run_in_terminal``, the GUI with its worker.
+``guide_recording`` yields one ``step`` record per frame, carrying that frame's
+:class:`Decision` as its ``result``, and returns a :class:`GuideRun`; the CLI drives it with ``run_in_terminal``, the GUI with its worker.
 The closed-loop evaluation (``usdemo.guide.closed_loop``) and the live loop
 (``usdemo.guide.live``) are jobs of the same shape.
 """
@@ -81,7 +81,7 @@ def guide_recording(guide: Guide, path: str | Path, frames: str | None = None, s
             decisions.append(d)
             yield Progress("step", stage="guide", step=k + 1, steps=len(chosen),
                            metrics={"frame": int(i), "q": d.current.q, "q_proposed": d.proposed.q},
-                           message=f"frame {i}: Q {d.current.q:.2f} -> {d.proposed.q:.2f}")
+                           message=f"frame {i}: Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d)
     result = GuideRun(str(path), decisions, skipped)
     note = f", {len(skipped)} without pose or force skipped" if skipped else ""
     yield Progress("done", result=result, message=f"{len(decisions)} proposals on {path.name}{note}")

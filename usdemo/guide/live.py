@@ -1,0 +1,107 @@
+"""Guidance on live frames from the rig, each proposal also sent over OpenIGTLink.
+
+The rig is built from its file (or the simulated rig) and run by the acquisition of
+usdemo.acquire, which reads every device in its own thread; this job takes the newest
+frame (cropped to the rig's ROI, as a recording would be), the pose and wrench sampled
+nearest that frame's time, decides, and sends the proposal. One decision per new frame,
+at most ``max_rate_hz``, each ``step`` record carrying its Decision as ``result``; it ends after ``decisions`` proposals, ``duration_s`` seconds,
+or when the stop flag is set.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+
+from usdemo.errors import DeviceError
+from usdemo.guide.decision import Decision, Guide
+from usdemo.jobs import Progress, should_stop
+
+
+def rig_api():
+    """The rig builder: the one place guidance imports it from."""
+    from usdemo.acquire.rig import build_rig, load_rig, simulated_config
+
+    return build_rig, load_rig, simulated_config
+
+
+def rig_config(rig_file: str | None = None, *, sim_subject: int = 1, sim_seed: int = 0,
+               video_size=(320, 240), video_fps: float = 30.0):
+    """The rig file's configuration, or the simulated rig's when no file is given."""
+    _, load_rig, simulated_config = rig_api()
+    if rig_file:
+        return load_rig(rig_file)
+    return simulated_config(video_size=tuple(video_size), video_fps=video_fps, subject=int(sim_subject), seed=int(sim_seed))
+
+
+def _nearest(window, t_ns: int):
+    times, data = window
+    if len(times) == 0:
+        return None
+    i = int(np.clip(np.searchsorted(times, t_ns), 1, len(times) - 1)) if len(times) > 1 else 0
+    if len(times) > 1 and abs(int(times[i - 1]) - t_ns) < abs(int(times[i]) - t_ns):
+        i -= 1
+    return data[i]
+
+
+@dataclasses.dataclass
+class LiveRun:
+    decisions: list[Decision]
+    sent: int  # proposals sent over OpenIGTLink
+    address: tuple[str, int] | None
+
+    def to_dict(self) -> dict:
+        return {"decisions": [d.to_dict() for d in self.decisions], "igtl_sent": self.sent,
+                "igtl_address": list(self.address) if self.address else None}
+
+
+def guide_live(guide: Guide, rig_cfg, sender=None, decisions: int | None = None, duration_s: float | None = None,
+               max_rate_hz: float = 10.0, stop=None, startup_timeout_s: float = 20.0):
+    """The live loop as a job (see the module docstring); returns a :class:`LiveRun`."""
+    from usdemo.acquire.recorder import Acquisition
+
+    build_rig = rig_api()[0]
+    wait = threading.Event()  # never set: its wait() paces the loop without a bare sleep
+    yield Progress("prepare", message=f"starting {rig_cfg.name}")
+    made: list[Decision] = []
+    with build_rig(rig_cfg) as rig:
+        acq = Acquisition(rig.devices, truth=rig.truth, lag_ms=rig_cfg.lag_ms(), roi=rig.roi)
+        acq.start()
+        try:
+            t0 = time.monotonic()
+            last_frame_t = None
+            while True:
+                if should_stop(stop) or (duration_s is not None and time.monotonic() - t0 >= duration_s):
+                    break
+                if decisions is not None and len(made) >= decisions:
+                    break
+                frame = acq.latest("video")
+                if frame is None or frame[0] == last_frame_t or not {"imu", "ft"} <= set(acq.workers):
+                    if not made and time.monotonic() - t0 > startup_timeout_s:
+                        raise DeviceError(f"no frame, pose and force from {rig_cfg.name} within {startup_timeout_s:g} s: "
+                                          "check the rig with `usdemo record --duration 5`")
+                    wait.wait(0.005)
+                    continue
+                t_frame, image = frame
+                quat = _nearest(acq.preview("imu"), t_frame)
+                wrench = _nearest(acq.preview("ft"), t_frame)
+                if quat is None or wrench is None:
+                    wait.wait(0.005)
+                    continue
+                last_frame_t = t_frame
+                d = guide.decide(acq.roi.apply(image), quat, wrench, frame=len(made))
+                made.append(d)
+                if sender is not None:
+                    sender.send(d)
+                yield Progress("step", stage="live", step=len(made), steps=decisions or 0,
+                               metrics={"q": d.current.q, "q_proposed": d.proposed.q},
+                               message=f"Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d)
+                wait.wait(max(0.0, 1.0 / max_rate_hz - d.seconds))
+        finally:
+            acq.stop()
+    result = LiveRun(made, sender.sent if sender is not None else 0, sender.address if sender is not None else None)
+    yield Progress("done", result=result, message=f"{len(made)} live proposals")
+    return result
