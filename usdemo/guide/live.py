@@ -29,12 +29,14 @@ def rig_api():
 
 
 def rig_config(rig_file: str | None = None, *, sim_subject: int = 1, sim_seed: int = 0,
-               video_size=(320, 240), video_fps: float = 30.0):
-    """The rig file's configuration, or the simulated rig's when no file is given."""
+               video_size=(320, 240), video_fps: float = 30.0, **simulation):
+    """The rig file's configuration, or the simulated rig's when no file is given
+    (``simulation``: further [simulation] settings, e.g. ``demonstration_s``)."""
     _, load_rig, simulated_config = rig_api()
     if rig_file:
         return load_rig(rig_file)
-    return simulated_config(video_size=tuple(video_size), video_fps=video_fps, subject=int(sim_subject), seed=int(sim_seed))
+    return simulated_config(video_size=tuple(video_size), video_fps=video_fps, subject=int(sim_subject),
+                            seed=int(sim_seed), **simulation)
 
 
 def _nearest(window, t_ns: int):

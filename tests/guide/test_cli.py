@@ -1,0 +1,85 @@
+"""The commands end to end: guide on a recording, guide-sets, live guidance on the simulated rig, bad input."""
+
+import json
+import threading
+
+import pytest
+
+from usdemo.cli import main
+
+
+def _recording(tiny_run):
+    return sorted((tiny_run.parent / "study").glob("*.h5"))[0]
+
+
+def test_guide_on_a_recording_writes_the_documented_json(tiny_run, tmp_path, capsys):
+    out = tmp_path / "g.json"
+    rc = main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--frames", "0:40:10", "--sampler", "paper",
+               "--n", "50", "--json", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "frame 0: Q" in printed and "wrote" in printed
+    doc = json.loads(out.read_text())
+    assert [d["frame"] for d in doc["decisions"]] == [0, 10, 20]  # frame 30 lies in the fake's IMU gap
+    assert doc["skipped_frames"] == [30]
+    for d in doc["decisions"]:
+        assert set(d["current"]) == set(d["proposed"]) == {"quat_wxyz", "wrench", "q"}
+        assert d["sampler"] == "paper" and d["evaluations"] <= 51
+
+
+def test_guide_needs_a_recording_or_live(tiny_run, capsys):
+    assert main(["guide", str(tiny_run / "best.pt")]) == 2
+    assert "name a recording" in capsys.readouterr().err
+    assert main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--frames", "x:y"]) == 2
+    assert "A:B:STEP" in capsys.readouterr().err
+
+
+def test_guide_sets_remakes_the_sets(tiny_run, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    (run / "guide_sets.npz").unlink()
+    assert main(["guide", str(run / "best.pt"), str(_recording(tiny_run)), "--sampler", "gmm"]) == 2
+    assert f"usdemo guide-sets {run}" in capsys.readouterr().err
+    assert main(["guide-sets", str(run)]) == 0
+    assert "of s1, s2" in capsys.readouterr().out
+
+
+def test_live_guidance_on_the_simulated_rig_sends_each_proposal(tiny_run):
+    pyigtl = pytest.importorskip("pyigtl")
+    from usdemo.guide import load_guide
+    from usdemo.guide.igtl_out import STRING_DEVICE, ProposalSender
+    from usdemo.guide.live import guide_live, rig_config
+    from usdemo.jobs import run_to_end
+
+    guide = load_guide(tiny_run / "best.pt", "cem", n=40)
+    pause = threading.Event()
+    received = []
+    with ProposalSender(port=0) as sender:
+        client = pyigtl.OpenIGTLinkClient(*sender.address)
+        try:
+            assert _wait(lambda: sender.clients == 1, pause)
+            run = run_to_end(guide_live(guide, rig_config(video_size=(160, 120), demonstration_s=20.0), sender,
+                                        decisions=2))
+            last_q = run.decisions[-1].proposed.q
+
+            def got_last():
+                msg = client.wait_for_message(STRING_DEVICE, timeout=0.05)
+                if msg is not None:
+                    received.append(json.loads(msg.string))
+                return bool(received) and received[-1]["q"] == pytest.approx(last_q, abs=1e-6)
+
+            assert _wait(got_last, pause)
+        finally:
+            client.stop()
+    assert len(run.decisions) == 2 and run.sent == 2
+    assert all(d.proposed.wrench[2] >= 1.0 for d in run.decisions)
+
+
+def _wait(condition, pause, timeout_s=10.0):
+    for _ in range(int(timeout_s / 0.01)):
+        if condition():
+            return True
+        pause.wait(0.01)
+    return condition()
