@@ -127,30 +127,43 @@ class Bound:
     def torque_nm(self) -> float:
         return self.force_n * self.lever_m
 
-    def project(self, current: ProbeState, rotvec: np.ndarray, dwrench: np.ndarray):
-        """Offsets pulled into the bound: (candidate quats (K, 4), wrenches (K, 6))."""
+    def clip(self, current: ProbeState, rotvec: np.ndarray, dwrench: np.ndarray):
+        """Offsets pulled into the bound: (rotation vectors (K, 3), wrenches (K, 6)), Fz >= fz_min."""
         rotvec = clip_norm(np.asarray(rotvec, dtype=np.float64), self.rad)
         dwrench = np.asarray(dwrench, dtype=np.float64)
         dwrench = np.concatenate([clip_norm(dwrench[:, :3], self.force_n), clip_norm(dwrench[:, 3:], self.torque_nm)], 1)
         wrench = current.wrench[None, :] + dwrench
         wrench[:, 2] = np.maximum(wrench[:, 2], self.fz_min)
+        return rotvec, wrench
+
+    def project(self, current: ProbeState, rotvec: np.ndarray, dwrench: np.ndarray):
+        """Offsets pulled into the bound: (candidate quats (K, 4), wrenches (K, 6))."""
+        rotvec, wrench = self.clip(current, rotvec, dwrench)
         return compose(current.quat_wxyz, rotvec), wrench
+
+    def wrench_ok(self, current: ProbeState, wrenches: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+        """Which wrenches (K,) are within the force and torque bounds and press >= fz_min."""
+        wrenches = np.atleast_2d(np.asarray(wrenches, dtype=np.float64))
+        d = wrenches - current.wrench[None, :]
+        ok = wrenches[:, 2] >= self.fz_min - tol
+        force_ok = np.einsum("ij,ij->i", d[:, :3], d[:, :3]) <= (self.force_n + tol) ** 2
+        if current.wrench[2] < self.fz_min:  # raised to the minimum contact force: judge the rest of the change
+            d_raise = d[:, :3].copy()
+            d_raise[:, 2] = np.where(wrenches[:, 2] <= self.fz_min + tol, 0.0, wrenches[:, 2] - self.fz_min)
+            force_ok |= np.einsum("ij,ij->i", d_raise, d_raise) <= (self.force_n + tol) ** 2
+        ok &= force_ok
+        ok &= np.einsum("ij,ij->i", d[:, 3:], d[:, 3:]) <= (self.torque_nm + tol) ** 2
+        return ok
+
+    def angle_ok(self, current: ProbeState, quats: np.ndarray) -> np.ndarray:
+        """Which orientations (K,) lie within ``deg`` of the current one: |<q, q_t>| >= cos(deg / 2)."""
+        quats = np.atleast_2d(np.asarray(quats, dtype=np.float64))
+        dot = np.abs(quats @ current.quat_wxyz) / np.linalg.norm(quats, axis=1)
+        return dot >= np.cos(np.radians(self.deg + 1e-4) / 2.0)
 
     def contains(self, current: ProbeState, quats: np.ndarray, wrenches: np.ndarray, tol: float = 1e-6) -> np.ndarray:
         """Which candidates (K,) lie within the bound of ``current`` (and press >= fz_min)."""
-        quats = np.atleast_2d(quats)
-        wrenches = np.atleast_2d(np.asarray(wrenches, dtype=np.float64))
-        d = wrenches - current.wrench[None, :]
-        ok = geodesic_deg(quats, np.broadcast_to(current.quat_wxyz, quats.shape)) <= self.deg + 1e-4
-        ok &= wrenches[:, 2] >= self.fz_min - tol
-        force_ok = np.linalg.norm(d[:, :3], axis=1) <= self.force_n + tol
-        if current.wrench[2] < self.fz_min:  # raised to the minimum contact force: judge the rest of the change
-            d_raise = d.copy()
-            d_raise[:, 2] = np.where(wrenches[:, 2] <= self.fz_min + tol, 0.0, wrenches[:, 2] - self.fz_min)
-            force_ok |= np.linalg.norm(d_raise[:, :3], axis=1) <= self.force_n + tol
-        ok &= force_ok
-        ok &= np.linalg.norm(d[:, 3:], axis=1) <= self.torque_nm + tol
-        return ok
+        return self.angle_ok(current, quats) & self.wrench_ok(current, wrenches, tol)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

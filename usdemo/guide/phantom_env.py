@@ -85,7 +85,12 @@ class PhantomEnv:
         if not len(good):
             raise ConfigError(f"the demonstration of {self.pseudonym} never reached q* >= {GOOD_ANCHOR_Q}: no good view to start from")
         self._anchors = (states.quat_wxyz[good], states.wrench[good], states.offset_mm[good])
+        self._demonstrated = (states.quat_wxyz, states.wrench, q)
         self._frames = 0
+
+    def demonstrated(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sonographer's demonstration of this subject at 10 Hz: quats, wrenches, q*."""
+        return self._demonstrated
 
     def quality(self, quats, wrenches, offset_mm) -> np.ndarray:
         """q* of K candidates at one skin position: (K,)."""

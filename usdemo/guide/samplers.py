@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from usdemo.errors import ConfigError
 from usdemo.guide.feasible import FeasibleSet, FeasibleSetError
-from usdemo.guide.geometry import Bound, ProbeState, quat_of, rotation, uniform_ball
+from usdemo.guide.geometry import Bound, ProbeState, compose, quat_of, uniform_ball
 from usdemo.guide.scoring import Scorer
 
 SAMPLERS = ("paper", "cem", "gmm", "random", "uniform")
@@ -127,14 +127,14 @@ class CemSampler(Sampler):
         all_q, all_w, all_s = [], [], []
         for m in per_round:
             x = mean + std * rng.standard_normal((int(m), 9))
-            quats, wrenches = bound.project(current, x[:, :3], x[:, 3:])
+            rotvec, wrenches = bound.clip(current, x[:, :3], x[:, 3:])
+            quats = compose(current.quat_wxyz, rotvec)
             q = scorer.score(quats, wrenches)
             all_q.append(quats), all_w.append(wrenches), all_s.append(q)
-            # refit on the offsets actually used (after projection into the bound)
-            used = np.concatenate([(rotation(current.quat_wxyz).inv() * rotation(quats)).as_rotvec(),
-                                   wrenches - current.wrench[None, :]], 1)
+            # refit on the offsets actually used (after clipping into the bound)
             k = max(2, int(np.ceil(self.elite_fraction * m)))
-            elite = used[np.argsort(-q, kind="stable")[:k]]
+            top = np.argsort(-q, kind="stable")[:k]
+            elite = np.concatenate([rotvec[top], wrenches[top] - current.wrench[None, :]], 1)
             a = self.smoothing
             mean = a * elite.mean(0) + (1 - a) * mean
             std = np.maximum(a * elite.std(0) + (1 - a) * std, 0.02 * scale)
@@ -148,7 +148,7 @@ class GmmSampler(Sampler):
 
     name = "gmm"
 
-    def __init__(self, feasible: FeasibleSet, components: int = 8, seed: int = 0, oversample: int = 8, rounds: int = 4):
+    def __init__(self, feasible: FeasibleSet, components: int = 8, seed: int = 0, oversample: int = 4, rounds: int = 6):
         from sklearn.mixture import GaussianMixture
 
         if len(feasible) < 10:
@@ -166,19 +166,26 @@ class GmmSampler(Sampler):
         rv = (self.reference.inv() * Rotation.from_quat(pose, scalar_first=True)).as_rotvec()
         return np.concatenate([rv, np.asarray(wrench, dtype=np.float64)], 1)
 
-    def sample(self, m: int, rng: np.random.Generator):
-        """m draws from the mixture, with this generator (sklearn's own sample() reseeds)."""
+    def sample_features(self, m: int, rng: np.random.Generator) -> np.ndarray:
+        """m draws (rotation vector about the reference, wrench) from the mixture, with this
+        generator (sklearn's own ``sample`` reseeds from its fixed random_state every call)."""
         comp = rng.choice(len(self.mixture.weights_), size=m, p=self.mixture.weights_)
         z = self.mixture.means_[comp] + np.einsum("mij,mj->mi", self._chol[comp], rng.standard_normal((m, 9)))
-        x = z * self.spread + self.center
+        return z * self.spread + self.center
+
+    def sample(self, m: int, rng: np.random.Generator):
+        """m draws as (quats (m, 4), wrenches (m, 6))."""
+        x = self.sample_features(m, rng)
         return quat_of(self.reference * Rotation.from_rotvec(x[:, :3])), x[:, 3:]
 
     def propose(self, current, scorer, bound, n, rng):
         kept_q, kept_w, have = [], [], 0
         for _ in range(self.rounds):
-            quats, wrenches = self.sample(self.oversample * n, rng)
-            inside = bound.contains(current, quats, wrenches)
-            kept_q.append(quats[inside]), kept_w.append(wrenches[inside])
+            x = self.sample_features(self.oversample * n, rng)
+            x = x[bound.wrench_ok(current, x[:, 3:])]  # cheap test first: orientations only for these
+            quats = quat_of(self.reference * Rotation.from_rotvec(x[:, :3])) if len(x) else np.zeros((0, 4))
+            inside = bound.angle_ok(current, quats) if len(x) else np.zeros(0, bool)
+            kept_q.append(quats[inside]), kept_w.append(x[inside, 3:])
             have += int(inside.sum())
             if have >= n:
                 break
