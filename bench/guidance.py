@@ -14,7 +14,8 @@ demonstrations as the feasible set:
 - the paper's way, the whole network once per candidate: measured for a few
   candidates and extrapolated to N (labelled ``extrapolated`` in the JSON and tables).
 
-Medians over --repeats. Prints a table; --json writes the figures with the git commit
+Times are CPU time of this process (one thread), medians over --repeats; wall-clock
+medians are kept beside them. Prints a table; --json writes the figures with the git commit
 and every input. ``bench/guidance_report.py`` puts them into the docs.
 """
 
@@ -42,12 +43,16 @@ from usdemo.model.network import BACKBONES, build_model  # noqa: E402
 
 
 def _median_time(fn, repeats: int) -> float:
+    """Median CPU seconds of one call (process time, one thread): on a machine shared with
+    other jobs, wall-clock time also counts the time other processes held the core."""
     fn()  # warm-up: first calls allocate
-    times = []
+    times, walls = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, w0 = time.process_time(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
+        walls.append(time.perf_counter() - w0)
+    _median_time.last_wall = float(np.median(walls))
     return float(np.median(times))
 
 
@@ -71,7 +76,8 @@ def measure(backbone: str, samplers, ns, repeats: int, full_forward_k: int, env:
             guide = Guide(ModelScorer(model, size), sampler, Bound(), n=n, seed=0)
             seconds = _median_time(lambda: guide.decide(image, *current), repeats)
             d = guide.decide(image, *current)
-            rows.append({"sampler": name, "n": n, "decision_ms": seconds * 1e3, "ratio_to_embedding": seconds / embed_s,
+            rows.append({"sampler": name, "n": n, "decision_ms": seconds * 1e3, "wall_ms": _median_time.last_wall * 1e3,
+                         "ratio_to_embedding": seconds / embed_s,
                          "evaluations": d.evaluations, "candidates": len(d.candidates.q), "info": d.candidates.info})
             print(f"{backbone:>6} {name:>8} N={n:>6}: {seconds * 1e3:9.2f} ms = {seconds / embed_s:5.2f} x one embedding",
                   flush=True)

@@ -161,7 +161,9 @@ def _summary(method: _Method, rows: list[dict], reachable: np.ndarray, kinds: np
            "counts": {"starts": len(rows), "reachable": int(reachable.sum()), "unreachable": int((~reachable).sum()),
                       "successes": int((ok & reachable).sum()), "successes_unreachable": int((ok & ~reachable).sum()),
                       "decisions": int(decisions)},
-           "evaluations_per_decision": (sum(r["evaluations"] for r in rows) / decisions) if decisions else 0.0}
+           "evaluations_per_decision": (sum(r["evaluations"] for r in rows) / decisions) if decisions else 0.0,
+           # per start, in order: steps to q* >= 0.5, or None (paired comparisons read these)
+           "steps_per_start": [r["steps"] if r["success"] else None for r in rows]}
     secs = [s for r in rows for s in r["seconds"]]
     out["timing"] = {"decision_ms_median": float(np.median(secs) * 1e3) if secs else None}
     rho = np.array([v for r in rows for v in r["spearman"]], dtype=float)

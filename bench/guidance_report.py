@@ -1,0 +1,296 @@
+"""Write docs/guidance.md and the guidance section of docs/performance.md from the JSON results.
+
+    .venv/bin/python bench/guidance_report.py [--eval docs/guidance.json]
+        [--timing docs/guidance-timing.json] [--md docs/guidance.md] [--performance docs/performance.md]
+
+Every figure and every sentence that judges one is computed here from the two files
+(bench/guide_eval.py and bench/guidance.py wrote them, with their git commit and inputs);
+nothing is typed in. Paired comparisons (the same starts) use McNemar's exact test
+(statsmodels) on the reachable starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from statsmodels.stats.contingency_tables import mcnemar
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- guidance:begin (bench/guidance_report.py) -->", "<!-- guidance:end -->"
+
+
+def pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.0f} %"
+
+
+def num(v, d=1) -> str:
+    return "-" if v is None else f"{v:.{d}f}"
+
+
+def method(result: dict, label: str) -> dict | None:
+    return next((m for m in result["methods"] if m["method"] == label), None)
+
+
+def paired(a: dict, b: dict, keep: np.ndarray) -> dict:
+    """McNemar's exact test on the starts in ``keep``: did a succeed where b failed, and back."""
+    sa = np.array([s is not None for s in a["steps_per_start"]])[keep]
+    sb = np.array([s is not None for s in b["steps_per_start"]])[keep]
+    table = [[int(np.sum(sa & sb)), int(np.sum(sa & ~sb))], [int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))]]
+    p = float(mcnemar(table, exact=True).pvalue) if table[0][1] + table[1][0] else 1.0
+    return {"a": float(sa.mean()) if len(sa) else None, "b": float(sb.mean()) if len(sb) else None,
+            "only_a": table[0][1], "only_b": table[1][0], "p": p, "n": int(keep.sum())}
+
+
+def reachable_mask(result: dict, kind: str | None = None) -> np.ndarray:
+    starts = result["starts_detail"]
+    return np.array([s["reachable"] and (kind is None or s["kind"] == kind) for s in starts])
+
+
+def verdict(ok: bool) -> str:
+    return "**met**" if ok else "**missed**"
+
+
+def eval_tables(doc: dict) -> list[str]:
+    out = []
+    for variant, result in doc["evals"].items():
+        c = result["methods"][0]["counts"]
+        out += [f"### {variant.capitalize()} ({result['backbone']}), held-out {', '.join(result['subjects'])}", "",
+                f"{c['starts']} starts, {c['reachable']} reachable ({c['unreachable']} unreachable: the unreported slide), "
+                f"{result['steps']} steps, bound {result['bound']['deg']:g} deg / {result['bound']['force_n']:g} N, "
+                f"Fz >= {result['bound']['fz_min']:g} N.", "",
+                "| method | success (reachable) | success (all) | median steps | pose | force | both "
+                "| model evaluations / decision | Spearman Q vs q* (median) |", "|---|---|---|---|---|---|---|---|---|"]
+        for m in result["methods"]:
+            k = m["per_kind"]
+            rho = (m.get("spearman_q_qstar") or {}).get("median")
+            out.append(f"| {m['method']} | {pct(m['success_rate'])} | {pct(m['success_rate_all'])} | {num(m['median_steps'])} "
+                       f"| {pct(k['pose']['success_rate'])} | {pct(k['force']['success_rate'])} | {pct(k['both']['success_rate'])} "
+                       f"| {m['evaluations_per_decision']:.0f} | {num(rho, 2)} |")
+        out.append("")
+    return out
+
+
+def targets(doc: dict, timing: dict | None) -> list[str]:
+    lines = []
+    if timing:
+        for r in timing["results"]:
+            for d in r["decisions"]:
+                if d["n"] == 1000:
+                    lines.append(f"- Decision time, {r['backbone']} {r['image_size']}x{r['image_size']}, {d['sampler']}, N = 1000: "
+                                 f"{d['ratio_to_embedding']:.2f}x one embedding ({d['decision_ms']:.1f} ms against "
+                                 f"{r['embedding_ms']:.1f} ms; target <= 1.1x): {verdict(d['ratio_to_embedding'] <= 1.1)}.")
+    for variant, result in doc["evals"].items():
+        keep = reachable_mask(result)
+        rnd, stay = method(result, "random"), method(result, "stay")
+        for m in result["methods"]:
+            if m["scorer"] != "model":
+                continue
+            oracle = method(result, "oracle" if method(result, "oracle") else f"oracle-{m['method']}")
+            s, r, o = m["success_rate"] or 0.0, (rnd["success_rate"] or 0.0), (oracle["success_rate"] or 0.0)
+            vs = paired(m, rnd, keep)
+            lines.append(
+                f"- {variant} {m['method']}: success {pct(s)} of {int(keep.sum())} reachable starts (target >= 80 %: {verdict(s >= 0.8)}); "
+                f"random {pct(r)} (target >= 2x: {verdict(s >= 2 * r and s > 0)}; McNemar p = {vs['p']:.2g}); "
+                f"oracle {pct(o)} (target within 10 points: {verdict(o - s <= 0.10)}).")
+        paper = method(result, "paper")
+        if paper:
+            for m in result["methods"]:
+                if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm"):
+                    ratio = m["evaluations_per_decision"] / max(paper["evaluations_per_decision"], 1e-9)
+                    t = paired(m, paper, keep)
+                    ok = (m["success_rate"] or 0) >= (paper["success_rate"] or 0) and ratio <= 0.2
+                    lines.append(f"- {variant} {m['method']} against paper: success {pct(m['success_rate'])} vs "
+                                 f"{pct(paper['success_rate'])} with {ratio:.2f} of its model evaluations per decision "
+                                 f"(target: paper's success with <= 1/5: {verdict(ok)}; McNemar p = {t['p']:.2g}).")
+        del stay
+    force = {v: r for v, r in doc["evals"].items()}
+    main_label = next(iter(force.values()))["methods"][0]["method"] if force else None
+    if {"net1"} <= set(force) and main_label:
+        keep = reachable_mask(force["net1"], "force")
+        n1 = method(force["net1"], main_label)
+        for v in ("net2", "net4"):
+            if v in force:
+                m = method(force[v], main_label)
+                t = paired(m, n1, keep)
+                ok = (t["a"] or 0) >= 0.85 and (t["a"] or 0) > (t["b"] or 0) and t["p"] < 0.05
+                lines.append(f"- Starts bad by force, {main_label}: {v} {pct(t['a'])} against net1 {pct(t['b'])} on "
+                             f"{t['n']} reachable force starts ({v} alone fixed {t['only_a']}, net1 alone {t['only_b']}; "
+                             f"McNemar p = {t['p']:.2g}; target {v} >= 85 % and net1 clearly less: {verdict(ok)}).")
+    return lines
+
+
+def timing_table(timing: dict) -> list[str]:
+    out = []
+    for r in timing["results"]:
+        ff = r["full_forward"]
+        out += [f"**{r['backbone']} {r['image_size']}x{r['image_size']}**: one image embedding {r['embedding_ms']:.1f} ms; "
+                f"the whole network once per candidate (the paper's way) {ff['per_candidate_ms']:.2f} ms per candidate, "
+                f"measured on {ff['measured_candidates']}.", "",
+                "| sampler | N | decision (ms) | x one embedding | model evaluations | the paper's way (s) |",
+                "|---|---|---|---|---|---|"]
+        by_n = {x["n"]: x for x in ff["by_n"]}
+        for d in r["decisions"]:
+            pw = by_n.get(d["n"])
+            paper_way = f"{pw['ms'] / 1e3:.1f}" + (" (extrapolated)" if pw["extrapolated"] else "") if pw else "-"
+            out.append(f"| {d['sampler']} | {d['n']} | {d['decision_ms']:.1f} | {d['ratio_to_embedding']:.2f} "
+                       f"| {d['evaluations']} | {paper_way} |")
+        out.append("")
+    return out
+
+
+def provenance(doc: dict) -> str:
+    dirty = " (with uncommitted changes)" if doc.get("dirty") else ""
+    return f"commit `{doc.get('commit', '?')[:10]}`{dirty}, `{doc.get('command', '')}`"
+
+
+USAGE = """# Guidance
+
+From the current image S_t, probe pose P_t and force F_t, propose the next pose P' and
+force F' that the quality model expects to give a good image: the second half of Deng et
+al. (2021). usdemo samples candidates within a bound around (P_t, F_t), scores them all with
+the trained model and proposes the best; it measures, on the phantom, whether following the
+proposals actually gives a good image (closed loop), which the paper could not.
+
+## Commands
+
+```
+usdemo guide RUN/best.pt scan.h5 [--frames 0:600:30] [--sampler paper|cem|gmm|random|uniform]
+             [--n 1000] [--bound-deg 10] [--bound-force 3] [--fz-min 1] [--seed 0] [--json OUT.json]
+usdemo guide RUN/best.pt --live [--rig RIG.toml | --simulate] [--igtl-port 18945] [--igtl-host 127.0.0.1]
+             [--decisions N] [--duration S]
+usdemo guide-eval RUN/best.pt --subjects 5 6 [--starts 100] [--steps 10] [--sampler paper cem:200 ...] [--json OUT.json]
+usdemo guide-sets RUN [DATA ...]
+```
+
+- **Feasible sets** D_P, D_F: the pose and wrench of every labelled, sensor-valid frame of
+  the *training* subjects. `usdemo train` writes them to `RUN/guide_sets.npz` at the end of
+  training; for a run trained before, `usdemo guide-sets RUN` makes them from the subjects its
+  checkpoint names as training subjects (never the validation subject).
+- **The bound**: a candidate turns at most `--bound-deg` degrees (geodesic, scipy `Rotation`;
+  candidates are `R_t * exp(v)` with |v| <= the bound), changes the force vector by at most
+  `--bound-force` N and the torque by at most that times 6 cm, and presses with Fz >= `--fz-min`
+  (a probe that presses less now is raised to it). Whole 6-d wrenches are drawn, never Fz alone.
+  Quaternions are (w, x, y, z) with w >= 0.
+- **Samplers**: `paper` draws N demonstrated states uniformly (with replacement) among those
+  within the bound, as the paper does; `cem` is the cross-entropy method (a Gaussian over the
+  rotation vector and the wrench change, 4 rounds of N/4, refitted to the best 10 %); `gmm` fits
+  a scikit-learn Gaussian mixture (8 components) to the demonstrations and keeps its draws that
+  fall within the bound (uniform draws fill in where too few do; counted in `info.fallback`);
+  `uniform` is the best of N uniform draws in the bound; `random` is one uniform move that
+  ignores the model (the baseline).
+- **The accept rule**: the best candidate is proposed when its Q beats the current Q;
+  otherwise the proposal is to stay (`"accepted": false`). The paper keeps the best of N.
+- **Speed**: one image embedding per decision (`embed_image`), then the (P, F) branch and head
+  for all candidates in one batch (`head_from_embedding`).
+- **Live**: the rig (a rig file, or the simulated rig) runs as for recording; each new frame,
+  with the pose and force sampled nearest its time, gets a proposal, at most `--rate` a second.
+  Each proposal is sent over OpenIGTLink to every connected client (3D Slicer's OpenIGTLinkIF, a
+  robot): a TRANSFORM `ProbeTarget` with the proposed orientation (translation zero: no sensor
+  measures the position) and a STRING `GuideQuality` holding JSON `{"q", "q_current",
+  "wrench", "accepted", "sampler"}`. The server listens on 127.0.0.1 unless `--igtl-host` says
+  otherwise.
+
+A decision in JSON (`guide --json`; `--with-candidates` adds every candidate and its Q):
+
+```json
+{"sampler": "cem", "frame": 120,
+ "current":  {"quat_wxyz": [0.97, -0.08, -0.01, 0.24], "wrench": [-1.05, 1.1, 5.09, -0.06, -0.06, 0.0], "q": 0.21},
+ "proposed": {"quat_wxyz": [0.98, -0.05, -0.01, 0.19], "wrench": [-0.37, 0.59, 7.91, 0.01, 0.06, 0.0], "q": 0.83},
+ "accepted": true, "evaluations": 1001, "n_candidates": 1000, "seconds": 0.004, "embed_s": 0.003, "info": {"rounds": 4}}
+```
+
+(the numbers above show the shape only.) In Python, the same as a job (usdemo/jobs.py):
+
+```python
+from usdemo.guide import load_guide, guide_recording
+from usdemo.jobs import run_to_end
+guide = load_guide("run/best.pt", sampler="cem", n=1000)
+decision = guide.decide(frame_rgb_uint8, quat_wxyz, wrench)      # one proposal
+run = run_to_end(guide_recording(guide, "scan.h5", "0:600:30"))  # a Progress per frame
+```
+
+## Closed loop on the phantom (`usdemo guide-eval`)
+
+From bad starts on subjects the model never saw (neither trained on nor used to choose the
+checkpoint; `guide-eval` refuses others), each method's proposal is executed by a simulated
+hand with noise, the phantom re-renders the image, and its ground truth q* judges the new
+state; success is q* >= 0.5 within the steps. Every phantom call is in
+`usdemo/guide/phantom_env.py`.
+
+- Starts: {start_distribution}.
+- Execution: {execution_noise}.
+- Methods on the same starts and noise seeds: each sampler with the model's Q; `oracle`, the
+  same sampler scoring with q* itself (it even knows the unreported slide: the ceiling);
+  `random`; `stay`.
+- Unreachable: {reachability}; success rates are over the reachable starts, and over all.
+- Also reported: median steps, per start kind, the Spearman correlation of Q with q* over
+  each candidate set, model evaluations per decision. Same seed, same result.
+"""
+
+
+def guidance_md(doc: dict, timing: dict | None) -> str:
+    first = next(iter(doc["evals"].values()))
+    text = USAGE.replace("{start_distribution}", first["start_distribution"]).replace(
+        "{execution_noise}", first["execution_noise"]).replace("{reachability}", first["reachability"])
+    inp = doc["inputs"]
+    lines = [text, "## Results", "",
+             f"Generated by `bench/guidance_report.py` from docs/guidance.json ({provenance(doc)}) "
+             + (f"and docs/guidance-timing.json ({provenance(timing)})" if timing else "") + ".", "",
+             f"Models: small backbone (64x64), trained on phantom subjects {', '.join(map(str, inp['train_subjects']))} "
+             f"({inp['seconds']:g} s each at {inp['fps']:g} fps), image-only warm start {inp['warm_epochs']} epochs then "
+             f"{inp['epochs']} joint epochs, every checkpoint chosen on training data (split 'none'); evaluated on "
+             f"subjects {', '.join(map(str, inp['eval_subjects']))}. The whole script took {doc['seconds'] / 60:.1f} minutes.", "",
+             "### Targets", "", *targets(doc, timing), "", *eval_tables(doc)]
+    if timing:
+        lines += ["## Decision time (`bench/guidance.py`)", "",
+                  f"CPU time of one process on one thread, medians of {timing['inputs']['repeats']} "
+                  f"(load average {', '.join(map(str, timing['machine']['load_average']))} at the end). The paper "
+                  "took 3-5 s per decision on an i5 + GTX 1650.", "", *timing_table(timing)]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def performance_section(doc: dict, timing: dict | None) -> str:
+    lines = [BEGIN, "## Guidance (`bench/guidance.py`, `bench/guide_eval.py`)", ""]
+    if timing:
+        for r in timing["results"]:
+            row = {d["sampler"]: d for d in r["decisions"] if d["n"] == 1000}
+            lines.append(f"- {r['backbone']} {r['image_size']}x{r['image_size']}, one thread: one embedding "
+                         f"{r['embedding_ms']:.1f} ms; a decision with N = 1000: "
+                         + ", ".join(f"{k} {v['decision_ms']:.1f} ms ({v['ratio_to_embedding']:.2f}x)" for k, v in row.items())
+                         + f"; the paper's way (whole network per candidate) {r['full_forward']['per_candidate_ms'] * 1000 / 1e3:.1f} s"
+                         " (extrapolated).")
+    for variant, result in doc["evals"].items():
+        m = result["methods"][0]
+        lines.append(f"- Closed loop, {variant} {m['method']}: {pct(m['success_rate'])} of "
+                     f"{m['counts']['reachable']} reachable held-out starts within {result['steps']} steps "
+                     f"(random {pct(method(result, 'random')['success_rate'])}).")
+    lines += ["", f"Details and targets: [guidance.md](guidance.md) ({provenance(doc)}).", END]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--eval", type=Path, default=ROOT / "docs" / "guidance.json")
+    ap.add_argument("--timing", type=Path, default=ROOT / "docs" / "guidance-timing.json")
+    ap.add_argument("--md", type=Path, default=ROOT / "docs" / "guidance.md")
+    ap.add_argument("--performance", type=Path, default=ROOT / "docs" / "performance.md")
+    args = ap.parse_args(argv)
+    doc = json.loads(args.eval.read_text())
+    timing = json.loads(args.timing.read_text()) if args.timing.is_file() else None
+    args.md.write_text(guidance_md(doc, timing))
+    perf = args.performance.read_text()
+    section = performance_section(doc, timing)
+    if BEGIN in perf and END in perf:
+        perf = perf[: perf.index(BEGIN)] + section + perf[perf.index(END) + len(END):]
+    else:
+        perf = perf.rstrip() + "\n\n" + section + "\n"
+    args.performance.write_text(perf)
+    print(f"wrote {args.md} and the guidance section of {args.performance}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
