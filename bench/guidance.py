@@ -10,7 +10,8 @@ demonstrations as the feasible set:
 
 - one image embedding (``embed_image``) alone;
 - a whole decision (embedding, sampling, every candidate scored in one batch by
-  ``head_from_embedding``) per sampler and N, and its ratio to one embedding;
+  ``head_from_embedding``) per sampler and N, and its ratio to one embedding (measured in
+  alternation with an embedding alone, the median of the per-pair ratios);
 - the paper's way, the whole network once per candidate: measured for a few
   candidates and extrapolated to N (labelled ``extrapolated`` in the JSON and tables).
 
@@ -40,6 +41,17 @@ from usdemo.guide import Bound, FeasibleSet, FullForwardScorer, Guide, ModelScor
 from usdemo.guide.phantom_env import PhantomEnv  # noqa: E402
 from usdemo.guide.scoring import image_tensor  # noqa: E402
 from usdemo.model.network import BACKBONES, build_model  # noqa: E402
+
+
+def _cpu(fn) -> float:
+    t0 = time.process_time()
+    fn()
+    return time.process_time() - t0
+
+
+def _embed(model, x):
+    with torch.inference_mode():
+        return model.embed_image(x)
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -74,13 +86,15 @@ def measure(backbone: str, samplers, ns, repeats: int, full_forward_k: int, env:
         sampler = make_sampler(name, feasible, seed=0)
         for n in ns:
             guide = Guide(ModelScorer(model, size), sampler, Bound(), n=n, seed=0)
-            seconds = _median_time(lambda: guide.decide(image, *current), repeats)
+            # embedding and decision alternate, so both see the same load; the ratio is per pair
+            pairs = [(_cpu(lambda: _embed(model, x)), _cpu(lambda: guide.decide(image, *current))) for _ in range(repeats + 1)][1:]
+            e, dsec = np.array(pairs).T
+            seconds, ratio = float(np.median(dsec)), float(np.median(dsec / e))
             d = guide.decide(image, *current)
-            rows.append({"sampler": name, "n": n, "decision_ms": seconds * 1e3, "wall_ms": _median_time.last_wall * 1e3,
-                         "ratio_to_embedding": seconds / embed_s,
-                         "evaluations": d.evaluations, "candidates": len(d.candidates.q), "info": d.candidates.info})
-            print(f"{backbone:>6} {name:>8} N={n:>6}: {seconds * 1e3:9.2f} ms = {seconds / embed_s:5.2f} x one embedding",
-                  flush=True)
+            rows.append({"sampler": name, "n": n, "decision_ms": seconds * 1e3, "embedding_ms": float(np.median(e)) * 1e3,
+                         "ratio_to_embedding": ratio, "evaluations": d.evaluations, "candidates": len(d.candidates.q),
+                         "info": d.candidates.info})
+            print(f"{backbone:>6} {name:>8} N={n:>6}: {seconds * 1e3:9.2f} ms = {ratio:5.2f} x one embedding", flush=True)
     full = FullForwardScorer(model, size)
     full.begin(image)
     cq = np.repeat(np.asarray(current[0])[None], full_forward_k, 0)

@@ -99,11 +99,13 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
         if paper:
             for m in result["methods"]:
                 if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm"):
-                    ratio = m["evaluations_per_decision"] / max(paper["evaluations_per_decision"], 1e-9)
+                    ratio = m["n"] / paper["n"]
                     t = paired(m, paper, keep)
                     ok = (m["success_rate"] or 0) >= (paper["success_rate"] or 0) and ratio <= 0.2
                     lines.append(f"- {variant} {m['method']} against paper: success {pct(m['success_rate'])} vs "
-                                 f"{pct(paper['success_rate'])} with {ratio:.2f} of its model evaluations per decision "
+                                 f"{pct(paper['success_rate'])} with {m['n']} candidates per decision against {paper['n']} "
+                                 f"({m['evaluations_per_decision']:.0f} against {paper['evaluations_per_decision']:.0f} model "
+                                 "evaluations per decision as run: paper scores none where no demonstration lies within the bound) "
                                  f"(target: paper's success with <= 1/5: {verdict(ok)}; McNemar p = {t['p']:.2g}).")
         del stay
     force = {v: r for v, r in doc["evals"].items()}

@@ -70,14 +70,17 @@ def train(data, out: Path, variant: str, epochs: int, threads: int, init_from: s
     cfg = TrainConfig(data=data, out=str(out), variant=variant, backbone="small", epochs=epochs if variant != "image" else 0,
                       warm_start_epochs=epochs if variant == "image" else None, init_from=init_from, split="none",
                       threads=threads, tensorboard=False, seed=seed)
-    if (out / "best.pt").exists():
-        return str(out / "best.pt"), None
+    info_path = out / "bench-training.json"
+    if (out / "best.pt").exists() and info_path.exists():  # trained by an earlier run with the same inputs
+        return str(out / "best.pt"), {**json.loads(info_path.read_text()), "reused": True}
     t0 = time.perf_counter()
     result = run_to_end(fit(cfg))
     seconds = time.perf_counter() - t0
     print(f"trained {variant} in {seconds:.0f} s: {result.best_metrics.get('train_accuracy', float('nan')):.3f} train accuracy", flush=True)
-    return result.best, {"seconds": round(seconds, 1), "train_accuracy": result.best_metrics.get("train_accuracy"),
-                         "train_loss": result.best_metrics.get("train_loss"), "epochs": epochs}
+    info = {"seconds": round(seconds, 1), "train_accuracy": result.best_metrics.get("train_accuracy"),
+            "train_loss": result.best_metrics.get("train_loss"), "epochs": epochs, "commit": git_commit()["commit"]}
+    info_path.write_text(json.dumps(info))
+    return result.best, info
 
 
 def main(argv=None) -> int:
