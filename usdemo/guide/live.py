@@ -23,7 +23,8 @@ from usdemo.jobs import Progress, should_stop
 
 def rig_api():
     """The rig builder: the one place guidance imports it from."""
-    from usdemo.acquire.rig import build_rig, load_rig, simulated_config
+    from usdemo.acquire.rig import load_rig, simulated_config
+    from usdemo.rig import build_rig
 
     return build_rig, load_rig, simulated_config
 
@@ -63,7 +64,7 @@ class LiveRun:
 def guide_live(guide: Guide, rig_cfg, sender=None, decisions: int | None = None, duration_s: float | None = None,
                max_rate_hz: float = 10.0, stop=None, startup_timeout_s: float = 20.0):
     """The live loop as a job (see the module docstring); returns a :class:`LiveRun`."""
-    from usdemo.acquire.recorder import Acquisition
+    from usdemo.acquire.acquisition import Acquisition
 
     build_rig = rig_api()[0]
     wait = threading.Event()  # never set: its wait() paces the loop without a bare sleep
