@@ -40,6 +40,8 @@ class Screenshot:
         self.timer.start(100)
 
     def _ready(self) -> bool:
+        if self.tab in ("model", "guide"):
+            return self.window.model.ready() or time.monotonic() - self.t_begin > RIG_START_LIMIT_S
         if self.tab != "acquire":
             return True
         return self.window.acquire.session.state != "starting" or time.monotonic() - self.t_begin > RIG_START_LIMIT_S

@@ -18,7 +18,7 @@ from usdemo.study import Study, recent_studies
 
 log = logging.getLogger(__name__)
 
-TABS = ("acquire", "annotate", "model")
+TABS = ("acquire", "annotate", "model", "guide")  # "guide": the Model tab's Guide view
 
 
 class Tab(Protocol):
@@ -45,7 +45,7 @@ class MainWindow(QMainWindow):
         self.setCentralWidget(self.tabs)
         self.acquire = AcquireTab(study, rig_config, autostart=autostart)
         self.annotate = AnnotateTab(study)
-        self.model = ModelTab(study)
+        self.model = ModelTab(study, self.acquire.session)
         for tab, title in zip(self.all_tabs(), ("Acquire", "Annotate", "Model")):
             tab.message.connect(self.show_message)
             self.tabs.addTab(tab, title)
@@ -123,6 +123,10 @@ class MainWindow(QMainWindow):
         self.setWindowTitle(f"usdemo — {self.study.name}  ({self.study.root})")
 
     def show_tab(self, name: str) -> None:
+        if name == "guide":
+            self.tabs.setCurrentWidget(self.model)
+            self.model.show_view("guide")
+            return
         self.tabs.setCurrentIndex(TABS.index(name))
 
     def show_message(self, level: str, text: str) -> None:

@@ -13,10 +13,12 @@ from usdemo.model.progress import Progress
 
 
 def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch_size: int = 64,
-             num_workers: int | None = None, cache: str = "auto", stop=None, opener=None):
+             num_workers: int | None = None, cache: str = "auto", stop=None, opener=None,
+             with_scores: bool = False):
     """A generator of Progress; returns (and attaches to the ``done`` event) the report:
     accuracy, balanced_accuracy, roc_auc, f1, precision, recall, log_loss, ece,
-    confusion, per_subject, plus ``leaky`` when evaluated subjects were trained on."""
+    confusion, per_subject, plus ``leaky`` when evaluated subjects were trained on; with
+    ``with_scores`` also ``scores`` (label, p_good, subject per frame) for curves."""
     from usdemo.model.train import prepare_data
 
     model, ckpt = load_model(checkpoint)
@@ -50,5 +52,7 @@ def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch
         "leaky": bool(seen),
         "subjects_seen_in_training": seen,
     })
+    if with_scores:
+        out["scores"] = {"label": frames.label[rows], "p_good": np.asarray(p_good), "subject": frames.subject[rows]}
     yield Progress("done", "eval", message="evaluation finished", metrics=out, result=out)
     return out

@@ -1,58 +1,71 @@
-"""The Model tab: what a user can do with the quality model of this study, in plain words.
+"""The Model tab: train the quality model, see its runs, run the ablation, and watch the guidance it gives.
 
-Training, evaluation and the ablation run from a terminal today (``usdemo train``,
-``usdemo evaluate``, ``usdemo ablate``); the tab names the commands for the open study,
-so they can be copied as they are, and says where the labels they need come from.
+Four views over Qt-free core (usdemo.model.runs, usdemo.model, usdemo.guide.replay):
+Train, Runs, Ablation and Guide. Every long piece of work is a job run by gui/worker.py.
 """
 
 from __future__ import annotations
 
-import shlex
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import QTabWidget, QVBoxLayout, QWidget
 
-from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
-
+from usdemo.gui.model.ablation_view import AblationView
+from usdemo.gui.model.guide_view import FIRST_DECISIONS, GuideView
+from usdemo.gui.model.runs_view import RunsView
+from usdemo.gui.model.train_view import TrainView
 from usdemo.study import Study
 
-
-def model_commands(study: Study) -> list[tuple[str, str]]:
-    """(what it does, the command) for the open study."""
-    root = shlex.quote(str(study.root))
-    run = shlex.quote(str(study.runs_dir / "quality"))
-    return [
-        ("Train the quality model on this study's labelled recordings (one subject is held out for validation):",
-         f"usdemo train {root} --out {run}"),
-        ("Score the trained model on labelled recordings, overall and per subject:",
-         f"usdemo evaluate {run}/best.pt {root}"),
-        ("Compare the four networks of the paper (image with pose, force, both), several runs each:",
-         f"usdemo ablate {root} --out {shlex.quote(str(study.runs_dir / 'ablation'))}"),
-    ]
+VIEWS = ("train", "runs", "ablation", "guide")
 
 
 class ModelTab(QWidget):
     message = Signal(str, str)  # (level, text) for the window's status bar
 
-    def __init__(self, study: Study, parent=None):
+    def __init__(self, study: Study, rig_session=None, parent=None):
         super().__init__(parent)
-        self.text = QLabel()
-        self.text.setAlignment(Qt.AlignCenter)
-        self.text.setWordWrap(True)
-        self.text.setTextInteractionFlags(Qt.TextSelectableByMouse)
-        self.text.setStyleSheet("font-size:13pt; color:#444; padding:40px;")
+        self.study = study
+        self.train = TrainView(study)
+        self.runs = RunsView(study)
+        self.ablation = AblationView(study, self.train)
+        self.guide = GuideView(study, rig_session)
+        self.views = QTabWidget()
+        for view, title in ((self.train, "Train"), (self.runs, "Runs"), (self.ablation, "Ablation"),
+                            (self.guide, "Guide")):
+            view.message.connect(self.message)
+            self.views.addTab(view, title)
+        self.train.run_finished.connect(lambda _: (self.runs.refresh(), self.guide.set_study(self.study)))
+        self.views.currentChanged.connect(self._view_changed)
+        self._guide_opened = False
         layout = QVBoxLayout(self)
-        layout.addWidget(self.text)
-        self.set_study(study)
+        layout.setContentsMargins(0, 0, 0, 0)
+        layout.addWidget(self.views)
+
+    def show_view(self, name: str) -> None:
+        self.views.setCurrentIndex(VIEWS.index(name))
+
+    def _view_changed(self, index: int) -> None:
+        # The guide loads a model: only when it is first looked at, never at start-up.
+        if VIEWS[index] == "guide" and not self._guide_opened and self.guide.runs:
+            self._guide_opened = self.guide.load()
+        elif VIEWS[index] == "runs":
+            self.runs.refresh()
+
+    def ready(self) -> bool:
+        """For a screenshot: the guide view has made its first decisions (or has nothing to show)."""
+        if VIEWS[self.views.currentIndex()] != "guide" or not self.guide.runs:
+            return True
+        return len(self.guide.decisions) >= min(FIRST_DECISIONS, self.guide.guide.n_frames if self.guide.guide else 0) \
+            and self.guide.worker is None and self._guide_opened
 
     def set_study(self, study: Study) -> None:
         self.study = study
-        lines = ["<b>Model</b>: the image-quality model learns from the frames labelled in the Annotate tab "
-                 "(merged labels of every annotator). Run it from a terminal:", ""]
-        for what, command in model_commands(study):
-            lines += [what, f"<code>{command}</code>", ""]
-        self.text.setText("<br>".join(lines))
+        self._guide_opened = False
+        for view in (self.train, self.runs, self.ablation, self.guide):
+            view.set_study(study)
 
     def recording_added(self, path: str) -> None:
-        """Nothing to redraw: the commands take the whole study."""
+        self.train.refresh()
+        self.guide.set_study(self.study)
 
     def shutdown(self) -> bool:
-        return True
+        return all([self.train.shutdown(), self.runs.shutdown(), self.ablation.shutdown(), self.guide.shutdown()])

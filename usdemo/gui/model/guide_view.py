@@ -1,0 +1,331 @@
+"""The Guide view: a run's proposals frame by frame on a recording, or live on the Acquire tab's rig."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Qt, QTimer, Signal
+from PySide6.QtWidgets import QGridLayout, QLabel, QSlider, QSplitter, QVBoxLayout, QWidget
+
+from usdemo.errors import UsdemoError
+from usdemo.gui.model.guide_controls import GuideControls
+from usdemo.gui.model.guide_widgets import CandidateCloud, ForceBars, OrientationView, QGauge, q_colour
+from usdemo.gui.worker import JobWorker
+from usdemo.guide.replay import RecordingGuide, decision_view
+from usdemo.jobs import Progress
+from usdemo.model import runs as core
+
+FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with something to read
+
+
+def _decide_job(guide: RecordingGuide, frame: int):
+    d = guide.decide(frame)
+    image = guide.rec.frame(frame)
+    yield Progress("done", result=(frame, d, image))
+    return frame, d, image
+
+
+class GuideView(QWidget):
+    message = Signal(str, str)
+
+    def __init__(self, study, rig_session=None, parent=None):
+        super().__init__(parent)
+        self.study, self.rig_session = study, rig_session
+        self.guide: RecordingGuide | None = None
+        self.worker: JobWorker | None = None
+        self.pending: int | None = None
+        self.frame = 0
+        self.decisions: dict[int, object] = {}
+        self.shown: dict | None = None  # decision_view of what is on screen
+        self.decision = None
+        self.live_times: list[float] = []
+        self.controls = GuideControls()
+        c = self.controls
+        c.load.clicked.connect(self.load)
+        c.back.clicked.connect(lambda: self.step(-1))
+        c.forward.clicked.connect(lambda: self.step(+1))
+        c.play.toggled.connect(self._play)
+        c.live.toggled.connect(self._live)
+        self.player = QTimer(self)
+        self.player.setInterval(200)
+        self.player.timeout.connect(self._tick)
+        self.slider = QSlider(Qt.Horizontal)
+        self.slider.sliderReleased.connect(lambda: self.go_to(self.slider.value()))
+        self.frame_label = QLabel()
+        self.image_view = pg.GraphicsLayoutWidget()
+        self.image_box = self.image_view.addViewBox(lockAspect=True, invertY=True)
+        self.image = pg.ImageItem(axisOrder="row-major")
+        self.image_box.addItem(self.image)
+        self.overlay = pg.TextItem(color="w", fill=pg.mkBrush(0, 0, 0, 150), anchor=(0, 0))
+        self.image_box.addItem(self.overlay)
+        self.timeline = pg.PlotWidget(title="Q along the recording (line), proposals (dots)")
+        self.timeline.setBackground("w")
+        self.timeline.setYRange(0, 1)
+        self.timeline.setMaximumHeight(170)
+        self.q_curve = self.timeline.plot([], [], pen=pg.mkPen("#333", width=1.5))
+        self.proposal_dots = pg.ScatterPlotItem(size=8, brush=pg.mkBrush("#1f77b4"), pen=None)
+        self.timeline.addItem(self.proposal_dots)
+        self.cursor = pg.InfiniteLine(angle=90, pen=pg.mkPen("#d62728", width=2))
+        self.timeline.addItem(self.cursor)
+        self.labels_plot = pg.PlotWidget()
+        self.labels_plot.setBackground("w")
+        self.labels_plot.setMaximumHeight(60)
+        self.labels_plot.hideAxis("left")
+        self.labels_plot.setXLink(self.timeline)
+        self.labels_strip = pg.ImageItem(axisOrder="row-major")
+        self.labels_plot.addItem(self.labels_strip)
+        self.labels_title = QLabel()
+        self.gauge = QGauge()
+        self.info = QLabel()
+        self.info.setWordWrap(True)
+        self.info.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.orientation = OrientationView()
+        self.forces = ForceBars()
+        self.cloud = CandidateCloud()
+        self.notice = QLabel()
+        self.notice.setWordWrap(True)
+        self.notice.setStyleSheet("color:#b00020;")
+        left = QWidget()
+        lv = QVBoxLayout(left)
+        lv.addWidget(self.image_view, 1)
+        lv.addWidget(self.slider)
+        lv.addWidget(self.frame_label)
+        lv.addWidget(self.timeline)
+        lv.addWidget(self.labels_title)
+        lv.addWidget(self.labels_plot)
+        right = QWidget()
+        grid = QGridLayout(right)
+        grid.addWidget(self.gauge, 0, 0)
+        grid.addWidget(self.info, 0, 1)
+        grid.addWidget(self.orientation, 1, 0)
+        grid.addWidget(self.forces, 1, 1)
+        grid.addWidget(self.cloud, 2, 0, 1, 2)
+        split = QSplitter()
+        split.addWidget(left)
+        split.addWidget(right)
+        split.setSizes([560, 700])
+        layout = QVBoxLayout(self)
+        layout.addWidget(self.controls)
+        layout.addWidget(self.notice)
+        layout.addWidget(split, 1)
+        self.set_study(study)
+
+    # -- choosing -------------------------------------------------------------------------------
+    def set_study(self, study) -> None:
+        self.study = study
+        self.runs = [r for r in core.list_runs(study.runs_dir) if r.checkpoint is not None and r.config.get("variant") != "image"]
+        self.recordings = [s.path for s in core.recording_statuses(study) if s.source != "unreadable"]
+        self.controls.set_choices([r.name for r in self.runs], [p.name for p in self.recordings])
+        if not self.runs:
+            self.notice.setText("No trained run in this study yet: train one in the Train view")
+
+    def load(self) -> bool:
+        """Open the chosen run on the chosen recording; the first decisions follow."""
+        self._stop_worker()
+        if self.guide is not None:
+            self.guide.close()
+            self.guide = None
+        c = self.controls
+        if not self.runs or not self.recordings:
+            self.notice.setText("Choose a trained run and a recording (train one in the Train view first)")
+            return False
+        run = self.runs[c.run.currentIndex()]
+        path = self.recordings[c.recording.currentIndex()]
+        try:
+            self.guide = RecordingGuide.load(run.checkpoint, path, c.sampler.currentText(), c.n.value(),
+                                             c.seed.value(), study=self.study.root)
+        except UsdemoError as exc:
+            self.notice.setText(str(exc))
+            self.message.emit("error", str(exc))
+            return False
+        self.notice.setText("")
+        self.decisions.clear()
+        n = self.guide.n_frames
+        self.slider.setRange(0, n - 1)
+        self._labels()
+        step = max(1, n // 300)
+        self.worker = JobWorker(lambda stop: self.guide.q_along(step, stop), "Q along", self)
+        self.worker.finished.connect(self._q_ready)
+        self.worker.failed.connect(self._failed)
+        self.worker.start()
+        return True
+
+    def _labels(self) -> None:
+        g = self.guide
+        if g.labels is None:
+            self.labels_strip.clear()
+            self.labels_title.setText("No labels for this recording")
+            return
+        rgb = np.full((1, len(g.labels), 3), 200, np.uint8)
+        rgb[0, g.labels == 1] = (44, 160, 44)
+        rgb[0, g.labels == 0] = (214, 39, 40)
+        self.labels_strip.setImage(rgb, autoLevels=False)
+        self.labels_strip.setRect(0, 0, len(g.labels), 1)
+        what = "annotators' merged labels" if g.label_source == "merged" else "phantom truth labels"
+        self.labels_title.setText(f"Beneath: {what} (green good, red bad, grey undecided)")
+
+    def _q_ready(self, result) -> None:
+        self.worker = None
+        frames, q = result
+        self.q_curve.setData(frames[np.isfinite(q)], q[np.isfinite(q)])
+        spread = np.arange(0, self.guide.n_frames, max(1, self.guide.n_frames // 20))
+        self.first = [int(i) for i in spread if self.guide.valid(i)][:FIRST_DECISIONS]
+        self.go_to(self.first.pop(0) if self.first else 0)
+
+    # -- frames ---------------------------------------------------------------------------------
+    def step(self, delta: int) -> None:
+        if self.guide is not None:
+            self.go_to(min(self.guide.n_frames - 1, max(0, self.frame + delta * self.controls.stride.value())))
+
+    def go_to(self, frame: int) -> None:
+        if self.guide is None:
+            return
+        if self.worker is not None:
+            self.pending = int(frame)
+            return
+        self.frame = int(frame)
+        self.worker = JobWorker(lambda stop, f=self.frame: _decide_job(self.guide, f), "guidance decision", self)
+        self.worker.finished.connect(self._decided)
+        self.worker.failed.connect(self._failed)
+        self.worker.start()
+
+    def _decided(self, result) -> None:
+        self.worker = None
+        frame, d, image = result
+        self.show_decision(frame, d, image)
+        if self.pending is not None:
+            frame, self.pending = self.pending, None
+            self.go_to(frame)
+        elif getattr(self, "first", None):
+            self.go_to(self.first.pop(0))
+
+    def _play(self, on: bool) -> None:
+        self.player.start() if on else self.player.stop()
+
+    def _tick(self) -> None:
+        if self.worker is None and self.guide is not None:
+            if self.frame >= self.guide.n_frames - 1:
+                self.controls.play.setChecked(False)
+            else:
+                self.step(+1)
+
+    def _failed(self, text: str) -> None:
+        self.worker = None
+        self.notice.setText(text)
+        self.message.emit("error", text)
+        self.controls.live.setChecked(False)
+
+    # -- drawing ----------------------------------------------------------------------------------
+    def show_decision(self, frame: int, d, image) -> None:
+        self.frame = frame
+        self.slider.setValue(frame)
+        self.cursor.setValue(frame)
+        self.image.setImage(image, autoLevels=False, levels=(0, 255))
+        if d is None:
+            self.decision, self.shown = None, None
+            self.frame_label.setText(f"frame {frame}: no valid pose or force at this frame, so no proposal")
+            self.overlay.setText("no pose or force")
+            self.gauge.set_values(math.nan, math.nan)
+            return
+        self.decision, v = d, decision_view(d)
+        self.shown = v
+        self.decisions[frame] = d
+        xs = sorted(self.decisions)
+        self.proposal_dots.setData(xs, [self.decisions[x].proposed.q for x in xs])
+        self.gauge.set_values(v["q_current"], v["q_proposed"])
+        move = (f"turn {v['turn_deg']:.1f}°, Fz {v['force_current'][0]:.1f} → {v['force_proposed'][0]:.1f} N"
+                if v["accepted"] else "stay: no candidate beats the current Q")
+        self.overlay.setText(f"Q {v['q_current']:.2f} → {v['q_proposed']:.2f}\n{move}")
+        self.overlay.setColor(q_colour(v["q_current"]))
+        self.frame_label.setText(f"frame {frame} of {self.guide.n_frames if self.guide else '-'}")
+        self.info.setText(
+            f"<b>Q now {v['q_current']:.3f}</b>, proposal {v['q_proposed']:.3f}<br>{move}<br>"
+            f"sampler <b>{v['sampler']}</b>, N {v['n']}, {v['evaluations']} evaluations, "
+            f"decision {v['ms']:.1f} ms")
+        self.orientation.set_angles(v["angles_current"], v["angles_proposed"], v["turn_deg"])
+        self.forces.set_forces(v["force_names"], v["force_current"], v["force_proposed"])
+        self.cloud.set_candidates(v["offsets_deg"], v["candidate_q"], v["best"])
+
+    # -- live -------------------------------------------------------------------------------------
+    def _live(self, on: bool) -> None:
+        if not on:
+            if self.worker is not None:
+                self.worker.stop()
+            return
+        session = self.rig_session
+        if session is None or session.state != "running" or session.acquisition is None:
+            self.notice.setText("Live guidance reads the Acquire tab's rig: start it there (the simulated rig by default)")
+            self.controls.live.setChecked(False)
+            return
+        if not self.runs:
+            self.notice.setText("No trained run in this study yet: train one in the Train view")
+            self.controls.live.setChecked(False)
+            return
+        self._stop_worker()
+        c = self.controls
+        run = self.runs[c.run.currentIndex()]
+        sampler, n, seed, igtl, port = c.sampler.currentText(), c.n.value(), c.seed.value(), c.igtl.isChecked(), c.port.value()
+        acquisition = session.acquisition
+        self.live_times, self.decisions = [], {}
+        self.live_q: list[float] = []
+
+        def job(stop):
+            from usdemo.guide.decision import load_guide
+            from usdemo.guide.replay import guide_acquisition
+
+            guide = load_guide(run.checkpoint, sampler, n, None, seed)
+            sender = None
+            if igtl:
+                from usdemo.guide.igtl_out import ProposalSender
+
+                sender = ProposalSender(port, "127.0.0.1")
+            try:
+                return (yield from guide_acquisition(guide, acquisition, sender, max_rate_hz=c.rate.value(), stop=stop))
+            finally:
+                if sender is not None:
+                    sender.close()
+
+        self.notice.setText("")
+        self.worker = JobWorker(job, "live guidance", self)
+        self.worker.progress.connect(self._live_step)
+        self.worker.finished.connect(self._live_done)
+        self.worker.failed.connect(self._failed)
+        self.worker.start()
+
+    def _live_step(self, record) -> None:
+        if record.kind != "step" or record.result is None:
+            return
+        d = record.result
+        self.live_times.append(time.monotonic())
+        self.live_q.append(d.current.q)
+        self.q_curve.setData(np.arange(len(self.live_q)), np.asarray(self.live_q))
+        self.show_decision(int(d.frame), d, record.detail)
+        self.frame_label.setText(f"live decision {d.frame + 1}, {self.live_rate():.1f} decisions/s")
+
+    def live_rate(self) -> float:
+        t = self.live_times[-20:]
+        return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+
+    def _live_done(self, result) -> None:
+        self.worker = None
+        self.controls.live.setChecked(False)
+        sent = f", {result.sent} sent over OpenIGTLink" if result is not None and result.address else ""
+        self.message.emit("info", f"live guidance: {len(result.decisions) if result else 0} proposals{sent}")
+
+    def _stop_worker(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
+        self.pending = None
+        self.first = []
+
+    def shutdown(self) -> bool:
+        self.player.stop()
+        self._stop_worker()
+        if self.guide is not None:
+            self.guide.close()
+            self.guide = None
+        return True

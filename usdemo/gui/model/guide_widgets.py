@@ -1,0 +1,159 @@
+"""The guide view's instruments: Q gauge, orientation (tilt/roll/pitch and the turn), force bars, candidate cloud."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QRectF, Qt
+from PySide6.QtGui import QColor, QFont, QPainter, QPen
+from PySide6.QtWidgets import QSizePolicy, QWidget
+
+from usdemo.quaternion import ANGLE_NAMES
+
+CURRENT, PROPOSED = "#7f7f7f", "#1f77b4"
+
+
+def q_colour(q: float) -> QColor:
+    """Red (bad) through amber to green (good)."""
+    q = 0.0 if not math.isfinite(q) else min(1.0, max(0.0, q))
+    return QColor.fromHsvF(q / 3.0, 0.85, 0.85)
+
+
+class QGauge(QWidget):
+    """A half-dial: the current frame's Q, the proposal's Q as a tick."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.q, self.q_proposed = math.nan, math.nan
+        self.setMinimumSize(180, 110)
+        self.setSizePolicy(QSizePolicy.Preferred, QSizePolicy.Fixed)
+
+    def set_values(self, q: float, q_proposed: float) -> None:
+        self.q, self.q_proposed = q, q_proposed
+        self.update()
+
+    def paintEvent(self, event) -> None:
+        p = QPainter(self)
+        p.setRenderHint(QPainter.Antialiasing)
+        w, h = self.width(), self.height()
+        r = min(w / 2 - 10, h - 30)
+        box = QRectF(w / 2 - r, 10, 2 * r, 2 * r)
+        p.setPen(QPen(QColor("#ddd"), 14, Qt.SolidLine, Qt.FlatCap))
+        p.drawArc(box, 0, 180 * 16)
+        if math.isfinite(self.q):
+            p.setPen(QPen(q_colour(self.q), 14, Qt.SolidLine, Qt.FlatCap))
+            p.drawArc(box, 180 * 16, -int(180 * 16 * min(1.0, max(0.0, self.q))))
+        if math.isfinite(self.q_proposed):
+            a = math.pi * (1.0 - min(1.0, max(0.0, self.q_proposed)))
+            cx, cy = w / 2, 10 + r
+            p.setPen(QPen(QColor(PROPOSED), 3))
+            p.drawLine(int(cx + (r - 12) * math.cos(a)), int(cy - (r - 12) * math.sin(a)),
+                       int(cx + (r + 9) * math.cos(a)), int(cy - (r + 9) * math.sin(a)))
+        p.setPen(QColor("#222"))
+        font = QFont()
+        font.setPointSize(15)
+        font.setBold(True)
+        p.setFont(font)
+        text = "Q –" if not math.isfinite(self.q) else f"Q {self.q:.2f}"
+        p.drawText(QRectF(0, 10 + r - 30, w, 30), Qt.AlignCenter, text)
+        font.setPointSize(9)
+        font.setBold(False)
+        p.setFont(font)
+        sub = "" if not math.isfinite(self.q_proposed) else f"proposal {self.q_proposed:.2f}"
+        p.drawText(QRectF(0, 10 + r, w, 18), Qt.AlignCenter, sub)
+        p.end()
+
+
+def _plot(title: str) -> pg.PlotWidget:
+    plot = pg.PlotWidget(title=title)
+    plot.setBackground("w")
+    plot.showGrid(x=True, y=True, alpha=0.3)
+    return plot
+
+
+class OrientationView(pg.PlotWidget):
+    """Roll against pitch (degrees, usdemo.quaternion's convention): an arrow from where the probe is to the proposal."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent=parent, title="Orientation: roll / pitch (°), arrow = proposed turn")
+        self.setBackground("w")
+        self.showGrid(x=True, y=True, alpha=0.3)
+        self.setLabel("bottom", "roll (°)")
+        self.setLabel("left", "pitch (°)")
+        self.setAspectLocked(True)
+        self.line = self.plot([], [], pen=pg.mkPen(PROPOSED, width=2))
+        self.current = pg.ScatterPlotItem(size=14, brush=pg.mkBrush(CURRENT), pen=None)
+        self.proposed = pg.ScatterPlotItem(size=14, brush=pg.mkBrush(PROPOSED), pen=None, symbol="t1")
+        self.arrow = pg.ArrowItem(headLen=16, brush=PROPOSED, pen=None)
+        for item in (self.current, self.proposed, self.arrow):
+            self.addItem(item)
+        self.text = pg.TextItem(color="#222", anchor=(0, 0))
+        self.addItem(self.text)
+
+    def set_angles(self, current: np.ndarray, proposed: np.ndarray, turn_deg: float) -> None:
+        (t0, r0, p0), (t1, r1, p1) = current, proposed
+        self.current.setData([r0], [p0])
+        self.proposed.setData([r1], [p1])
+        self.line.setData([r0, r1], [p0, p1])
+        self.arrow.setPos(r1, p1)
+        self.arrow.setStyle(angle=180 - math.degrees(math.atan2(p1 - p0, r1 - r0)) if turn_deg > 1e-6 else 0)
+        self.arrow.setVisible(turn_deg > 1e-6)
+        span = max(6.0, 1.5 * max(abs(r1 - r0), abs(p1 - p0)))
+        self.setXRange(r0 - span, r0 + span, padding=0)
+        self.setYRange(p0 - span, p0 + span, padding=0)
+        names = ANGLE_NAMES
+        self.text.setText(f"turn {turn_deg:.1f}°\n{names[0]} {t0:.1f}° → {t1:.1f}°\n{names[1]} {r0:.1f}° → {r1:.1f}°\n"
+                          f"{names[2]} {p0:.1f}° → {p1:.1f}°")
+        self.text.setPos(r0 - span, p0 + span)
+
+
+class ForceBars(pg.PlotWidget):
+    """Measured (grey) and proposed (blue) wrench per axis, Fz first; torques in N·dm (N·m × 10) so they show beside forces."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent=parent, title="Force: measured (grey) and target (blue), Fz first")
+        self.setBackground("w")
+        self.showGrid(y=True, alpha=0.3)
+        self.current = pg.BarGraphItem(x=np.arange(6) - 0.18, height=np.zeros(6), width=0.34, brush=CURRENT)
+        self.proposed = pg.BarGraphItem(x=np.arange(6) + 0.18, height=np.zeros(6), width=0.34, brush=PROPOSED)
+        self.addItem(self.current)
+        self.addItem(self.proposed)
+        self.names = ("Fz", "Fx", "Fy", "Tx", "Ty", "Tz")
+        self.getAxis("bottom").setTicks([list(enumerate(("Fz (N)", "Fx (N)", "Fy (N)", "Tx (N·dm)", "Ty (N·dm)", "Tz (N·dm)")))])
+        self.setLabel("left", "N, or N·dm for torques")
+
+    def set_forces(self, names, current: np.ndarray, proposed: np.ndarray) -> None:
+        scale = np.array([1, 1, 1, 10, 10, 10], dtype=float)  # N·m -> N·dm: torques visible beside forces
+        self.current.setOpts(height=np.asarray(current, float) * scale)
+        self.proposed.setOpts(height=np.asarray(proposed, float) * scale)
+
+
+class CandidateCloud(pg.PlotWidget):
+    """Candidates' orientation offsets from the current pose (degrees about the probe's x and y), coloured by Q."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent=parent, title="Candidates: orientation offset (°), colour = Q, star = chosen")
+        self.setBackground("w")
+        self.showGrid(x=True, y=True, alpha=0.3)
+        self.setLabel("bottom", "about probe x (°)")
+        self.setLabel("left", "about probe y (°)")
+        self.setAspectLocked(True)
+        self.cloud = pg.ScatterPlotItem(size=6, pen=None)
+        self.chosen = pg.ScatterPlotItem(size=22, symbol="star", brush=pg.mkBrush("#ffd700"), pen=pg.mkPen("#000"))
+        self.origin = pg.ScatterPlotItem([0], [0], size=10, symbol="+", pen=pg.mkPen("#000", width=2))
+        for item in (self.cloud, self.origin, self.chosen):
+            self.addItem(item)
+        self.n = 0
+
+    def set_candidates(self, offsets_deg: np.ndarray, q: np.ndarray, best: int) -> None:
+        self.n = len(q)
+        if not len(q):
+            self.cloud.setData([], [])
+            self.chosen.setData([], [])
+            return
+        brushes = [pg.mkBrush(q_colour(float(v))) for v in q]
+        self.cloud.setData(offsets_deg[:, 0], offsets_deg[:, 1], brush=brushes)
+        if best >= 0:
+            self.chosen.setData([offsets_deg[best, 0]], [offsets_deg[best, 1]])

@@ -1,0 +1,147 @@
+"""Guidance frame by frame, for a view that steps through a recording or follows a running acquisition (no Qt).
+
+:class:`RecordingGuide` makes the decision for any one frame of a recording with a fresh
+generator seeded by ``seed``, so frame i shows exactly what ``usdemo guide CKPT REC
+--frames i --seed SEED`` prints, in whatever order frames are visited.
+:func:`decision_view` turns a decision into the numbers a view draws (the angles of
+usdemo.quaternion, the turn in degrees, the wrench Fz first, the candidate cloud as
+orientation offsets). :func:`guide_acquisition` is the live loop of
+:func:`usdemo.guide.live.guide_live` on an acquisition that is already running (the
+Acquire tab's), so guidance reads the same frames the recorder writes and never
+disturbs it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from usdemo.errors import ConfigError, DeviceError
+from usdemo.guide.decision import Decision, Guide, load_guide
+from usdemo.guide.geometry import Bound, geodesic_deg, offset_rotvec
+from usdemo.guide.live import LiveRun, _nearest
+from usdemo.jobs import Progress, should_stop
+from usdemo.quaternion import pose_angles
+
+FORCE_ORDER = (2, 0, 1, 3, 4, 5)  # Fz first: the contact force is what a sonographer controls most
+FORCE_NAMES = ("Fz", "Fx", "Fy", "Tx", "Ty", "Tz")
+
+
+class RecordingGuide:
+    """A guide over one recording: decisions per frame, Q along the recording, its labels."""
+
+    def __init__(self, guide: Guide, recording: str | Path, seed: int = 0, study: str | Path | None = None):
+        from usdemo.recording import Recording
+
+        self.guide, self.seed, self.path = guide, int(seed), Path(recording)
+        if not self.path.is_file():
+            raise ConfigError(f"recording {self.path} does not exist")
+        self.rec = Recording.open(self.path)
+        self.samples = self.rec.frame_samples()
+        self.n_frames = int(self.rec.n_frames)
+        self.labels, self.label_source = self._labels(study)
+
+    @classmethod
+    def load(cls, checkpoint, recording, sampler: str = "cem", n: int = 1000, seed: int = 0,
+             bound: Bound | None = None, study=None) -> RecordingGuide:
+        return cls(load_guide(checkpoint, sampler, n, bound, seed), recording, seed, study)
+
+    def _labels(self, study):
+        from usdemo.errors import UsdemoError
+        from usdemo.model.data import frame_labels
+
+        try:
+            values, source = frame_labels(self.rec, self.path, "auto", Path(study) if study else None)
+        except UsdemoError:
+            return None, "none"
+        return np.asarray(values)[: self.n_frames], source
+
+    def valid(self, frame: int) -> bool:
+        return bool(self.samples.valid[int(frame)])
+
+    def decide(self, frame: int) -> Decision | None:
+        """The decision for ``frame`` (None where the frame has no valid pose or force)."""
+        i = int(frame)
+        if not 0 <= i < self.n_frames:
+            raise ConfigError(f"frame {i} is outside the recording's 0..{self.n_frames - 1}")
+        if not self.valid(i):
+            return None
+        return self.guide.decide(self.rec.frame(i), self.samples.quat[i], self.samples.wrench[i], frame=i,
+                                 rng=np.random.default_rng(self.seed))
+
+    def q_along(self, step: int = 1, stop=None):
+        """A job: the model's Q of the measured state at every ``step``-th frame; returns (frames, q)."""
+        frames = np.arange(0, self.n_frames, max(1, int(step)))
+        q = np.full(len(frames), np.nan)
+        scorer = self.guide.scorer
+        for k, i in enumerate(frames):
+            if should_stop(stop):
+                break
+            if self.valid(i):
+                scorer.begin(self.rec.frame(int(i)))
+                q[k] = float(scorer.score(np.asarray(self.samples.quat[i])[None], np.asarray(self.samples.wrench[i])[None])[0])
+            if k % 10 == 9 or k == len(frames) - 1:
+                yield Progress("step", stage="Q along the recording", step=k + 1, steps=len(frames))
+        result = (frames, q)
+        yield Progress("done", result=result, message=f"Q at {int(np.isfinite(q).sum())} frames")
+        return result
+
+    def close(self) -> None:
+        self.rec.close()
+
+
+def decision_view(d: Decision) -> dict:
+    """What a view shows of one decision, every number from the decision itself."""
+    cur, prop = d.current, d.proposed
+    angles = pose_angles(np.stack([cur.quat_wxyz, prop.quat_wxyz]))
+    c = d.candidates
+    offsets = np.degrees(offset_rotvec(cur.quat_wxyz, c.quat_wxyz)) if len(c.q) else np.zeros((0, 3))
+    order = list(FORCE_ORDER)
+    return {
+        "frame": d.frame, "sampler": d.sampler, "n": int(len(c.q)), "evaluations": int(d.evaluations),
+        "ms": 1e3 * d.seconds, "q_current": float(cur.q), "q_proposed": float(prop.q), "accepted": bool(d.accepted),
+        "angles_current": angles[0], "angles_proposed": angles[1],
+        "turn_deg": float(geodesic_deg(cur.quat_wxyz, prop.quat_wxyz)),
+        "force_names": FORCE_NAMES, "force_current": np.asarray(cur.wrench)[order],
+        "force_proposed": np.asarray(prop.wrench)[order],
+        "offsets_deg": offsets, "candidate_q": np.asarray(c.q), "best": int(c.best),
+    }
+
+
+def guide_acquisition(guide: Guide, acquisition, sender=None, duration_s: float | None = None,
+                      max_rate_hz: float = 10.0, stop=None, startup_timeout_s: float = 20.0):
+    """Decide on each new frame of a running acquisition (at most ``max_rate_hz``); returns a LiveRun."""
+    pace = threading.Event()  # never set: its wait() paces the loop without a bare sleep
+    made: list[Decision] = []
+    t0 = time.monotonic()
+    last_t = None
+    yield Progress("prepare", message="waiting for live frames")
+    while not should_stop(stop) and (duration_s is None or time.monotonic() - t0 < duration_s):
+        frame = acquisition.latest("video")
+        if frame is None or frame[0] == last_t or not {"imu", "ft"} <= set(acquisition.workers):
+            if not made and time.monotonic() - t0 > startup_timeout_s:
+                raise DeviceError(f"no frame, pose and force from the rig within {startup_timeout_s:g} s: "
+                                  "check the devices in the Acquire tab")
+            pace.wait(0.005)
+            continue
+        t_frame, image = frame
+        quat = _nearest(acquisition.preview("imu"), t_frame)
+        wrench = _nearest(acquisition.preview("ft"), t_frame)
+        if quat is None or wrench is None:
+            pace.wait(0.005)
+            continue
+        last_t = t_frame
+        image = acquisition.roi.apply(image)
+        d = guide.decide(image, quat, wrench, frame=len(made))
+        made.append(d)
+        if sender is not None:
+            sender.send(d)
+        yield Progress("step", stage="live", step=len(made), metrics={"q": d.current.q, "q_proposed": d.proposed.q},
+                       message=f"Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d, detail=image)
+        pace.wait(max(0.0, 1.0 / max_rate_hz - d.seconds))
+    result = LiveRun(made, sender.sent if sender is not None else 0, sender.address if sender is not None else None)
+    yield Progress("done", result=result, message=f"{len(made)} live proposals")
+    return result
