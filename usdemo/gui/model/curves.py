@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pyqtgraph as pg
+from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QVBoxLayout, QWidget
 
 LOSS = (("train_loss", "train loss", "#1f77b4"), ("val_loss", "validation loss", "#d62728"))
@@ -41,7 +42,7 @@ class CurvesView(QWidget):
                                              symbol="o", symbolSize=5, symbolBrush=colour)
             layout.addWidget(plot)
         self.score_plot.setYRange(0.0, 1.0)
-        self.stage_line = pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=2))
+        self.stage_line = pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=Qt.DashLine))
         self.stage_line.setVisible(False)
         self.loss_plot.addItem(self.stage_line)
         self.rows: list[dict] = []

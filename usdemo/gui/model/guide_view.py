@@ -117,7 +117,9 @@ class GuideView(QWidget):
     def set_study(self, study) -> None:
         self.study = study
         self.runs = [r for r in core.list_runs(study.runs_dir) if r.checkpoint is not None and r.config.get("variant") != "image"]
-        self.recordings = [s.path for s in core.recording_statuses(study) if s.source != "unreadable"]
+        statuses = [s for s in core.recording_statuses(study) if s.source != "unreadable"]
+        # Labelled recordings first: their labels go beneath the timeline.
+        self.recordings = [s.path for s in statuses if s.usable] + [s.path for s in statuses if not s.usable]
         self.controls.set_choices([r.name for r in self.runs], [p.name for p in self.recordings])
         if not self.runs:
             self.notice.setText("No trained run in this study yet: train one in the Train view")

@@ -77,7 +77,7 @@ class OrientationView(pg.PlotWidget):
     """Roll against pitch (degrees, usdemo.quaternion's convention): an arrow from where the probe is to the proposal."""
 
     def __init__(self, parent=None):
-        super().__init__(parent=parent, title="Orientation: roll / pitch (°), arrow = proposed turn")
+        super().__init__(parent=parent, title="Orientation (°): now ● → proposed ▲")
         self.setBackground("w")
         self.showGrid(x=True, y=True, alpha=0.3)
         self.setLabel("bottom", "roll (°)")
@@ -113,7 +113,7 @@ class ForceBars(pg.PlotWidget):
     """Measured (grey) and proposed (blue) wrench per axis, Fz first; torques in N·dm (N·m × 10) so they show beside forces."""
 
     def __init__(self, parent=None):
-        super().__init__(parent=parent, title="Force: measured (grey) and target (blue), Fz first")
+        super().__init__(parent=parent, title="Force: measured (grey), target (blue)")
         self.setBackground("w")
         self.showGrid(y=True, alpha=0.3)
         self.current = pg.BarGraphItem(x=np.arange(6) - 0.18, height=np.zeros(6), width=0.34, brush=CURRENT)
@@ -121,8 +121,8 @@ class ForceBars(pg.PlotWidget):
         self.addItem(self.current)
         self.addItem(self.proposed)
         self.names = ("Fz", "Fx", "Fy", "Tx", "Ty", "Tz")
-        self.getAxis("bottom").setTicks([list(enumerate(("Fz (N)", "Fx (N)", "Fy (N)", "Tx (N·dm)", "Ty (N·dm)", "Tz (N·dm)")))])
-        self.setLabel("left", "N, or N·dm for torques")
+        self.getAxis("bottom").setTicks([list(enumerate(self.names))])
+        self.setLabel("left", "N  (torques N·dm)")
 
     def set_forces(self, names, current: np.ndarray, proposed: np.ndarray) -> None:
         scale = np.array([1, 1, 1, 10, 10, 10], dtype=float)  # N·m -> N·dm: torques visible beside forces
@@ -134,7 +134,7 @@ class CandidateCloud(pg.PlotWidget):
     """Candidates' orientation offsets from the current pose (degrees about the probe's x and y), coloured by Q."""
 
     def __init__(self, parent=None):
-        super().__init__(parent=parent, title="Candidates: orientation offset (°), colour = Q, star = chosen")
+        super().__init__(parent=parent, title="Candidates: turn from now (°), colour = Q, ★ chosen")
         self.setBackground("w")
         self.showGrid(x=True, y=True, alpha=0.3)
         self.setLabel("bottom", "about probe x (°)")
@@ -145,6 +145,11 @@ class CandidateCloud(pg.PlotWidget):
         self.origin = pg.ScatterPlotItem([0], [0], size=10, symbol="+", pen=pg.mkPen("#000", width=2))
         for item in (self.cloud, self.origin, self.chosen):
             self.addItem(item)
+        self.colours = pg.colormap.get("viridis")
+        self.range_text = pg.TextItem(color="#222", anchor=(0, 1))
+        self.range_text.setParentItem(self.getPlotItem().vb)
+        self.range_text.setPos(4, 4)
+        self.range_text.setAnchor((0, 0))
         self.n = 0
 
     def set_candidates(self, offsets_deg: np.ndarray, q: np.ndarray, best: int) -> None:
@@ -153,7 +158,12 @@ class CandidateCloud(pg.PlotWidget):
             self.cloud.setData([], [])
             self.chosen.setData([], [])
             return
-        brushes = [pg.mkBrush(q_colour(float(v))) for v in q]
+        # Colour spans this cloud's own Q range: candidates often differ by less than 0.01.
+        low, high = float(np.min(q)), float(np.max(q))
+        scaled = (np.asarray(q) - low) / (high - low) if high > low else np.full(len(q), 0.5)
+        colours = self.colours.map(scaled, mode="qcolor")
+        brushes = [pg.mkBrush(c) for c in colours]
+        self.range_text.setText(f"Q {low:.3f} (dark) … {high:.3f} (bright)")
         self.cloud.setData(offsets_deg[:, 0], offsets_deg[:, 1], brush=brushes)
         if best >= 0:
             self.chosen.setData([offsets_deg[best, 0]], [offsets_deg[best, 1]])

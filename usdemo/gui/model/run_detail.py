@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pyqtgraph as pg
+from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGridLayout, QLabel, QTableWidget, QTableWidgetItem, QWidget
 
 from usdemo.gui.model.curves import CurvesView
@@ -42,7 +43,7 @@ class RunDetail(QWidget):
         self.roc.setLabel("left", "true positive rate")
         self.roc.setXRange(0, 1)
         self.roc.setYRange(0, 1)
-        self.roc.plot([0, 1], [0, 1], pen=pg.mkPen("#bbb", style=2))
+        self.roc.plot([0, 1], [0, 1], pen=pg.mkPen("#bbb", style=Qt.DashLine))
         self.roc_curve = self.roc.plot([], [], pen=pg.mkPen("#9467bd", width=2))
         self.roc_note = QLabel()
         self.roc_note.setWordWrap(True)

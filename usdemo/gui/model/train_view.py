@@ -39,7 +39,8 @@ class TrainView(QWidget):
         self.resumable: Path | None = None
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["recording", "frames", "labels"])
-        self.tree.setColumnWidth(0, 230)
+        self.tree.setColumnWidth(0, 150)
+        self.tree.setColumnWidth(1, 50)
         self.data_note = QLabel()
         self.data_note.setWordWrap(True)
         self.form = TrainForm(core.devices_present())
@@ -100,7 +101,7 @@ class TrainView(QWidget):
         for subject, items in core.by_subject(self.statuses).items():
             usable = [s for s in items if s.usable]
             node = QTreeWidgetItem([subject, str(sum(s.n_frames for s in items)),
-                                    f"{len(usable)} of {len(items)} recording(s) labelled"])
+                                    f"{len(usable)} of {len(items)} labelled"])
             for s in items:
                 child = QTreeWidgetItem([s.path.name, str(s.n_frames), s.describe()])
                 child.setToolTip(2, s.describe())
