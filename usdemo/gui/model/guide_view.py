@@ -42,6 +42,7 @@ class GuideView(QWidget):
         self.shown: dict | None = None  # decision_view of what is on screen
         self.decision = None
         self.live_times: list[float] = []
+        self.live_result = None
         self.controls = GuideControls()
         c = self.controls
         c.load.clicked.connect(self.load)
@@ -313,6 +314,7 @@ class GuideView(QWidget):
 
     def _live_done(self, result) -> None:
         self.worker = None
+        self.live_result = result
         self.controls.live.setChecked(False)
         sent = f", {result.sent} sent over OpenIGTLink" if result is not None and result.address else ""
         self.message.emit("info", f"live guidance: {len(result.decisions) if result else 0} proposals{sent}")

@@ -33,7 +33,10 @@ class ModelTab(QWidget):
                             (self.guide, "Guide")):
             view.message.connect(self.message)
             self.views.addTab(view, title)
-        self.train.run_finished.connect(lambda _: (self.runs.refresh(), self.guide.set_study(self.study)))
+        # A finished training changes the runs: the other views re-read them when next shown, not on the
+        # GUI thread at the moment training ends.
+        self._stale: set[str] = set()
+        self.train.run_finished.connect(lambda _: self._stale.update({"runs", "guide"}))
         self.views.currentChanged.connect(self._view_changed)
         self._guide_opened = False
         layout = QVBoxLayout(self)
@@ -45,9 +48,14 @@ class ModelTab(QWidget):
 
     def _view_changed(self, index: int) -> None:
         # The guide loads a model: only when it is first looked at, never at start-up.
-        if VIEWS[index] == "guide" and not self._guide_opened and self.guide.runs:
+        name = VIEWS[index]
+        if name == "guide" and "guide" in self._stale:
+            self._stale.discard("guide")
+            self.guide.set_study(self.study)
+        if name == "guide" and not self._guide_opened and self.guide.runs:
             self._guide_opened = self.guide.load()
-        elif VIEWS[index] == "runs":
+        elif name == "runs" and "runs" in self._stale:
+            self._stale.discard("runs")
             self.runs.refresh()
 
     def ready(self) -> bool:
