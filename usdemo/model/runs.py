@@ -51,11 +51,11 @@ class RecordingStatus:
     def describe(self) -> str:
         if self.source == "unreadable":
             return f"left out: {self.note}"
-        who = f" ({self.annotators} annotators)" if self.annotators else ""
+        who = f", {self.annotators} annotators" if self.annotators else ""
         if self.source == "none":
             return f"left out: no labels{who}; label it in the Annotate tab and merge"
         what = "merged" if self.source == "merged" else "phantom truth, no annotators yet"
-        return f"{what}{who}: {self.good} good, {self.bad} bad, {self.undecided} undecided"
+        return f"{what}{who}: {self.good} good / {self.bad} bad / {self.undecided} undecided"
 
 
 def recording_statuses(study) -> list[RecordingStatus]:

@@ -36,7 +36,9 @@ class CurvesView(QWidget):
             plot.setBackground("w")
             plot.showGrid(x=True, y=True, alpha=0.3)
             plot.setLabel("bottom", "epoch")
-            plot.addLegend(offset=(-10, 10))
+            # Loss falls and scores rise: each legend goes where its curves are not.
+            plot.addLegend(offset=(-10, 10) if plot is self.loss_plot else (-10, -10),
+                           brush=pg.mkBrush(255, 255, 255, 210))
             for key, name, colour in series:
                 self.curves[key] = plot.plot([], [], name=name, pen=pg.mkPen(colour, width=2),
                                              symbol="o", symbolSize=5, symbolBrush=colour)

@@ -39,8 +39,8 @@ class TrainView(QWidget):
         self.resumable: Path | None = None
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["recording", "frames", "labels"])
-        self.tree.setColumnWidth(0, 150)
-        self.tree.setColumnWidth(1, 50)
+        self.tree.setColumnWidth(0, 135)
+        self.tree.setColumnWidth(1, 45)
         self.data_note = QLabel()
         self.data_note.setWordWrap(True)
         self.form = TrainForm(core.devices_present())
@@ -56,6 +56,7 @@ class TrainView(QWidget):
         self.progress = QProgressBar()
         self.progress.setRange(0, 1000)
         self.progress.setTextVisible(False)
+        self.progress.setVisible(False)  # shown while a run trains
         self.status = QLabel()
         self.error = QLabel()
         self.error.setWordWrap(True)
@@ -111,6 +112,8 @@ class TrainView(QWidget):
                 node.addChild(child)
             self.tree.addTopLevelItem(node)
             node.setExpanded(True)
+        for column in (0, 1):
+            self.tree.resizeColumnToContents(column)
         used = [s for s in self.statuses if s.usable]
         left_out = len(self.statuses) - len(used)
         subjects = sorted({s.subject for s in used})
@@ -183,6 +186,7 @@ class TrainView(QWidget):
         self.worker.failed.connect(self._failed)
         self.status.setText("starting…")
         self.progress.setValue(0)
+        self.progress.setVisible(True)
         self.worker.start()
         self._buttons()
 
