@@ -120,12 +120,13 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    commit = git_commit()  # the code that runs: taken before anything else
     env = PhantomEnv(1, seed=0, frame_size=(240, 320), demo_seconds=60.0)
     results = []
     for backbone in args.backbones:
         k = args.full_forward or (5 if backbone.startswith("vgg") else 50)
         results.append(measure(backbone, args.samplers, args.n, args.repeats, k, env))
-    out = {"format": "usdemo.bench.guidance-timing", **git_commit(), "software_version": __version__,
+    out = {"format": "usdemo.bench.guidance-timing", **commit, "software_version": __version__,
            "command": "bench/guidance.py " + " ".join(argv if argv is not None else sys.argv[1:]),
            "inputs": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "json"},
            "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": args.threads,

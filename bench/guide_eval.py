@@ -103,6 +103,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    commit = git_commit()  # the code that runs: taken before anything else
     t_start = time.perf_counter()
     data = simulate(args.work / "data", args.train_subjects, args.seconds, args.fps)
     runs = args.work / f"runs-{args.warm_epochs}-{args.epochs}-{args.seed}"
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
         print(f"{variant}: {main_method['method']} success {main_method['success_rate']} "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
     out = {
-        "format": "usdemo.bench.guide-eval", **git_commit(), "software_version": __version__,
+        "format": "usdemo.bench.guide-eval", **commit, "software_version": __version__,
         "command": "bench/guide_eval.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "inputs": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("work", "json")},
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": args.threads,
