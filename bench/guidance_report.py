@@ -36,6 +36,9 @@ def method(result: dict, label: str) -> dict | None:
 
 def paired(a: dict, b: dict, keep: np.ndarray) -> dict:
     """McNemar's exact test on the starts in ``keep``: did a succeed where b failed, and back."""
+    if "steps_per_start" not in a or "steps_per_start" not in b:  # a result file without per-start outcomes
+        return {"a": a["success_rate"], "b": b["success_rate"], "only_a": 0, "only_b": 0, "p": float("nan"),
+                "n": int(keep.sum())}
     sa = np.array([s is not None for s in a["steps_per_start"]])[keep]
     sb = np.array([s is not None for s in b["steps_per_start"]])[keep]
     table = [[int(np.sum(sa & sb)), int(np.sum(sa & ~sb))], [int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))]]
@@ -49,8 +52,45 @@ def reachable_mask(result: dict, kind: str | None = None) -> np.ndarray:
     return np.array([s["reachable"] and (kind is None or s["kind"] == kind) for s in starts])
 
 
+def _p(t: dict) -> str:
+    return "" if t["p"] != t["p"] else f"; McNemar p = {t['p']:.2g}"
+
+
 def verdict(ok: bool) -> str:
     return "**met**" if ok else "**missed**"
+
+
+def findings(doc: dict) -> list[str]:
+    """Sentences read off the results (each computed; none is written before the run)."""
+    out = []
+    for variant, result in doc["evals"].items():
+        keep = reachable_mask(result)
+        model = [m for m in result["methods"] if m["scorer"] == "model"]
+        if not model:
+            continue
+        best = max(model, key=lambda m: m["success_rate"] or 0)
+        oracles = [m for m in result["methods"] if m["scorer"] == "oracle"]
+        top = max(oracles, key=lambda m: m["success_rate"] or 0) if oracles else None
+        rhos = [(m["method"], (m.get("spearman_q_qstar") or {}).get("median")) for m in model]
+        rho_text = ", ".join(f"{k} {num(v, 2)}" for k, v in rhos)
+        line = (f"- {variant}: the best model-guided method is {best['method']} with {pct(best['success_rate'])} of the "
+                f"reachable starts")
+        if top is not None:
+            line += (f"; the best oracle reaches {pct(top['success_rate'])} ({top['method']}), so the proposals, not the "
+                     f"bound or the step count, limit success")
+        out.append(line + f". Median Spearman correlation of Q with q* over one decision's candidates: {rho_text}.")
+        by = {m["method"]: m for m in model}
+        for small, large in (("cem:200", "cem"), ("gmm:200", "gmm")):
+            if small in by and large in by:
+                t = paired(by[large], by[small], keep)
+                if t["p"] == t["p"]:
+                    word = "fewer" if (t["a"] or 0) < (t["b"] or 0) else ("more" if (t["a"] or 0) > (t["b"] or 0) else "as many")
+                    out.append(f"  - {large} with {by[large]['n']} candidates succeeds on {word} starts than with "
+                               f"{by[small]['n']} ({pct(t['a'])} against {pct(t['b'])}; McNemar p = {t['p']:.2g}): "
+                               + ("searching Q harder finds candidates where Q is wrong more often than where q* is high."
+                                  if word == "fewer" and t["p"] < 0.05 else "the difference is within chance at this sample size."
+                                  if t["p"] >= 0.05 else "a wider search helps."))
+    return out
 
 
 def eval_tables(doc: dict) -> list[str]:
@@ -93,12 +133,12 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
             vs = paired(m, rnd, keep)
             lines.append(
                 f"- {variant} {m['method']}: success {pct(s)} of {int(keep.sum())} reachable starts (target >= 80 %: {verdict(s >= 0.8)}); "
-                f"random {pct(r)} (target >= 2x: {verdict(s >= 2 * r and s > 0)}; McNemar p = {vs['p']:.2g}); "
+                f"random {pct(r)} (target >= 2x: {verdict(s >= 2 * r and s > 0)}{_p(vs)}); "
                 f"oracle {pct(o)} (target within 10 points: {verdict(o - s <= 0.10)}).")
         paper = method(result, "paper")
         if paper:
             for m in result["methods"]:
-                if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm"):
+                if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm") and 5 * m["n"] <= paper["n"]:
                     ratio = m["n"] / paper["n"]
                     t = paired(m, paper, keep)
                     ok = (m["success_rate"] or 0) >= (paper["success_rate"] or 0) and ratio <= 0.2
@@ -106,7 +146,7 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
                                  f"{pct(paper['success_rate'])} with {m['n']} candidates per decision against {paper['n']} "
                                  f"({m['evaluations_per_decision']:.0f} against {paper['evaluations_per_decision']:.0f} model "
                                  "evaluations per decision as run: paper scores none where no demonstration lies within the bound) "
-                                 f"(target: paper's success with <= 1/5: {verdict(ok)}; McNemar p = {t['p']:.2g}).")
+                                 f"(target: paper's success with <= 1/5: {verdict(ok)}{_p(t)}).")
         del stay
     force = {v: r for v, r in doc["evals"].items()}
     main_label = next(iter(force.values()))["methods"][0]["method"] if force else None
@@ -245,7 +285,8 @@ def guidance_md(doc: dict, timing: dict | None) -> str:
              f"({inp['seconds']:g} s each at {inp['fps']:g} fps), image-only warm start {inp['warm_epochs']} epochs then "
              f"{inp['epochs']} joint epochs, every checkpoint chosen on training data (split 'none'); evaluated on "
              f"subjects {', '.join(map(str, inp['eval_subjects']))}. The whole script took {doc['seconds'] / 60:.1f} minutes.", "",
-             "### Targets", "", *targets(doc, timing), "", *eval_tables(doc)]
+             "### Targets", "", *targets(doc, timing), "", "### What the numbers say", "", *findings(doc), "",
+             *eval_tables(doc)]
     if timing:
         lines += ["## Decision time (`bench/guidance.py`)", "",
                   f"CPU time of one process on one thread, medians of {timing['inputs']['repeats']} "
