@@ -3,7 +3,8 @@
     nice -n 10 .venv/bin/python bench/guide_eval.py [--work DIR] [--json docs/guidance.json]
         [--train-subjects 1 2 3 4] [--eval-subjects 5 6] [--seconds 60] [--fps 15]
         [--warm-epochs 3] [--epochs 3] [--starts 60] [--steps 10]
-        [--samplers paper cem:200 gmm:200 cem] [--variants net1 net2 net4] [--threads 1]
+        [--samplers paper cem:200 gmm:200] [--variants net1 net2 net4] [--threads 1]
+    .venv/bin/python bench/guide_eval.py --merge part1.json part2.json ... --json docs/guidance.json
 
 1. simulates one recording per training subject (320x240, --fps) into --work/data;
 2. trains the image-only warm start once (small backbone, 64x64, split 'none': every
@@ -95,13 +96,18 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--starts", type=int, default=60)
     ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--samplers", nargs="+", default=["paper", "cem:200", "gmm:200", "cem"])
+    ap.add_argument("--samplers", nargs="+", default=["paper", "cem:200", "gmm:200"])
     ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net4"])
     ap.add_argument("--bound-deg", type=float, default=10.0)
     ap.add_argument("--bound-force", type=float, default=3.0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--merge", type=Path, nargs="+", metavar="PART.json",
+                    help="instead of running: merge the results of runs of this script that split --variants between them "
+                         "(same commit, same other inputs) into --json")
     args = ap.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.json)
     torch.set_num_threads(args.threads)
     commit = git_commit()  # the code that runs: taken before anything else
     t_start = time.perf_counter()
@@ -120,18 +126,42 @@ def main(argv=None) -> int:
         main_method = evals[variant]["methods"][0]
         print(f"{variant}: {main_method['method']} success {main_method['success_rate']} "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        _write(args, argv, commit, training, evals, t_start)  # after every model: a stopped run keeps what it did
+    _write(args, argv, commit, training, evals, t_start)
+    print(f"wrote {args.json}")
+    return 0
+
+
+def merge(parts: list[Path], out_path: Path) -> int:
+    """One result file from runs that each evaluated some of the models, in parallel."""
+    docs = [json.loads(p.read_text()) for p in parts]
+    first = docs[0]
+    for d in docs[1:]:
+        same = {k: v for k, v in d["inputs"].items() if k not in ("variants", "merge")}
+        if d["commit"] != first["commit"] or same != {k: v for k, v in first["inputs"].items() if k not in ("variants", "merge")}:
+            raise SystemExit(f"cannot merge: {parts[0]} and another part differ in commit or inputs")
+    out = {**first, "command": " ; ".join(d["command"] for d in docs), "dirty": any(d["dirty"] for d in docs),
+           "inputs": {**first["inputs"], "variants": [v for d in docs for v in d["inputs"]["variants"]]},
+           "training": {k: v for d in docs for k, v in d["training"].items()},
+           "evals": {k: v for d in docs for k, v in d["evals"].items()},
+           "seconds": max(d["seconds"] for d in docs), "parallel_parts": len(docs)}
+    out["inputs"].pop("merge", None)
+    out_path.write_text(json.dumps(out, indent=1))
+    print(f"wrote {out_path} from {len(docs)} parts")
+    return 0
+
+
+def _write(args, argv, commit, training, evals, t_start) -> None:
     out = {
         "format": "usdemo.bench.guide-eval", **commit, "software_version": __version__,
         "command": "bench/guide_eval.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "inputs": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("work", "json")},
+        "inputs": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("work", "json", "merge")},
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": args.threads,
                     "processor": platform.processor() or platform.machine()},
         "training": training, "evals": evals, "seconds": round(time.perf_counter() - t_start, 1),
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.json}")
-    return 0
 
 
 if __name__ == "__main__":
