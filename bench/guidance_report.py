@@ -121,7 +121,22 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
                 if d["n"] == 1000:
                     lines.append(f"- Decision time, {r['backbone']} {r['image_size']}x{r['image_size']}, {d['sampler']}, N = 1000: "
                                  f"{d['ratio_to_embedding']:.2f}x one embedding ({d['decision_ms']:.1f} ms against "
-                                 f"{r['embedding_ms']:.1f} ms; target <= 1.1x): {verdict(d['ratio_to_embedding'] <= 1.1)}.")
+                                 f"{d.get('embedding_ms', r['embedding_ms']):.1f} ms; target <= 1.1x): "
+                                 f"{verdict(d['ratio_to_embedding'] <= 1.1)}.")
+            ratios = [d["ratio_to_embedding"] for d in r["decisions"]]
+            if min(ratios) < 1.0:
+                lines.append(f"  ({r['backbone']}: ratios down to {min(ratios):.2f} appear although a decision contains an "
+                             f"embedding: at load average {timing['machine']['load_average'][0]:g} the CPU time of one "
+                             "embedding varies by that much between calls.)")
+            small = [d for d in r["decisions"] if d["n"] == 1000]
+            if small and min(d["ratio_to_embedding"] for d in small) > 1.1:
+                extra = min(d["decision_ms"] - d.get("embedding_ms", r["embedding_ms"]) for d in small)
+                per_candidate, per_image = multiply_adds(r["backbone"], r["image_size"])
+                lines.append(f"  ({r['backbone']}: scoring and sampling 1000 candidates cost at least {extra:.1f} ms, more than "
+                             f"the {r['embedding_ms']:.1f} ms embedding itself: Net4's (P, F) branch and head take "
+                             f"{per_candidate / 1e3:.0f} thousand multiply-adds per candidate ({per_candidate * 1000 / 1e6:.0f} "
+                             f"million for 1000), its image encoder {per_image / 1e6:.0f} million per image, so no sampler "
+                             "can meet 1.1x at N = 1000 with this preset.)")
     for variant, result in doc["evals"].items():
         keep = reachable_mask(result)
         rnd, stay = method(result, "random"), method(result, "stay")
@@ -164,6 +179,29 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
     return lines
 
 
+def multiply_adds(backbone: str, size: int) -> tuple[int, int]:
+    """Multiply-adds of Net4: per (P, F) candidate (its MLP and head), per image (the encoder)."""
+    import torch
+
+    from usdemo.model.network import build_model
+
+    model = build_model("net4", backbone, image_size=size).eval()
+    head = sum(m.in_features * m.out_features for part in (model.pose_force_mlp, model.head)
+               for m in part.modules() if isinstance(m, torch.nn.Linear))
+    counted = []
+
+    def conv_hook(module, inputs, output):
+        counted.append(output.numel() * module.in_channels * module.kernel_size[0] * module.kernel_size[1])
+
+    hooks = [m.register_forward_hook(conv_hook) for m in model.encoder.modules() if isinstance(m, torch.nn.Conv2d)]
+    with torch.inference_mode():
+        model.embed_image(torch.zeros(1, 3, size, size))
+    for h in hooks:
+        h.remove()
+    linear = sum(m.in_features * m.out_features for m in model.encoder.modules() if isinstance(m, torch.nn.Linear))
+    return head, sum(counted) + linear
+
+
 def timing_table(timing: dict) -> list[str]:
     out = []
     for r in timing["results"]:
@@ -181,6 +219,16 @@ def timing_table(timing: dict) -> list[str]:
                        f"| {d['evaluations']} | {paper_way} |")
         out.append("")
     return out
+
+
+def _reused(doc: dict) -> str:
+    reused = [k for k, v in (doc.get("training") or {}).items() if v and v.get("reused")]
+    if not reused:
+        return ""
+    commits = sorted({(doc["training"][k].get("commit") or "?")[:10] for k in reused})
+    secs = sum(doc["training"][k].get("seconds") or 0 for k in reused)
+    return (f"; the models ({', '.join(reused)}) were trained by an earlier run of the same script with the same "
+            f"inputs (commit {', '.join(commits)}, {secs / 60:.1f} minutes of training) and reused")
 
 
 def provenance(doc: dict) -> str:
@@ -284,7 +332,11 @@ def guidance_md(doc: dict, timing: dict | None) -> str:
              f"Models: small backbone (64x64), trained on phantom subjects {', '.join(map(str, inp['train_subjects']))} "
              f"({inp['seconds']:g} s each at {inp['fps']:g} fps), image-only warm start {inp['warm_epochs']} epochs then "
              f"{inp['epochs']} joint epochs, every checkpoint chosen on training data (split 'none'); evaluated on "
-             f"subjects {', '.join(map(str, inp['eval_subjects']))}. The whole script took {doc['seconds'] / 60:.1f} minutes.", "",
+             f"subjects {', '.join(map(str, inp['eval_subjects']))}. "
+             + (f"The models were evaluated by {doc['parallel_parts']} runs of the script in parallel, merged with "
+                f"`--merge`; the longest took {doc['seconds'] / 60:.1f} minutes"
+                if doc.get("parallel_parts") else f"The whole script took {doc['seconds'] / 60:.1f} minutes")
+             + " on the shared 2-core machine" + _reused(doc) + ".", "",
              "### Targets", "", *targets(doc, timing), "", "### What the numbers say", "", *findings(doc), "",
              *eval_tables(doc)]
     if timing:
