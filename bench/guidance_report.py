@@ -36,6 +36,9 @@ def method(result: dict, label: str) -> dict | None:
 
 def paired(a: dict, b: dict, keep: np.ndarray) -> dict:
     """McNemar's exact test on the starts in ``keep``: did a succeed where b failed, and back."""
+    if "steps_per_start" not in a or "steps_per_start" not in b:  # a result file without per-start outcomes
+        return {"a": a["success_rate"], "b": b["success_rate"], "only_a": 0, "only_b": 0, "p": float("nan"),
+                "n": int(keep.sum())}
     sa = np.array([s is not None for s in a["steps_per_start"]])[keep]
     sb = np.array([s is not None for s in b["steps_per_start"]])[keep]
     table = [[int(np.sum(sa & sb)), int(np.sum(sa & ~sb))], [int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))]]
@@ -49,8 +52,45 @@ def reachable_mask(result: dict, kind: str | None = None) -> np.ndarray:
     return np.array([s["reachable"] and (kind is None or s["kind"] == kind) for s in starts])
 
 
+def _p(t: dict) -> str:
+    return "" if t["p"] != t["p"] else f"; McNemar p = {t['p']:.2g}"
+
+
 def verdict(ok: bool) -> str:
     return "**met**" if ok else "**missed**"
+
+
+def findings(doc: dict) -> list[str]:
+    """Sentences read off the results (each computed; none is written before the run)."""
+    out = []
+    for variant, result in doc["evals"].items():
+        keep = reachable_mask(result)
+        model = [m for m in result["methods"] if m["scorer"] == "model"]
+        if not model:
+            continue
+        best = max(model, key=lambda m: m["success_rate"] or 0)
+        oracles = [m for m in result["methods"] if m["scorer"] == "oracle"]
+        top = max(oracles, key=lambda m: m["success_rate"] or 0) if oracles else None
+        rhos = [(m["method"], (m.get("spearman_q_qstar") or {}).get("median")) for m in model]
+        rho_text = ", ".join(f"{k} {num(v, 2)}" for k, v in rhos)
+        line = (f"- {variant}: the best model-guided method is {best['method']} with {pct(best['success_rate'])} of the "
+                f"reachable starts")
+        if top is not None:
+            line += (f"; the best oracle reaches {pct(top['success_rate'])} ({top['method']}), so the proposals, not the "
+                     f"bound or the step count, limit success")
+        out.append(line + f". Median Spearman correlation of Q with q* over one decision's candidates: {rho_text}.")
+        by = {m["method"]: m for m in model}
+        for small, large in (("cem:200", "cem"), ("gmm:200", "gmm")):
+            if small in by and large in by:
+                t = paired(by[large], by[small], keep)
+                if t["p"] == t["p"]:
+                    word = "fewer" if (t["a"] or 0) < (t["b"] or 0) else ("more" if (t["a"] or 0) > (t["b"] or 0) else "as many")
+                    out.append(f"  - {large} with {by[large]['n']} candidates succeeds on {word} starts than with "
+                               f"{by[small]['n']} ({pct(t['a'])} against {pct(t['b'])}; McNemar p = {t['p']:.2g}): "
+                               + ("searching Q harder finds candidates where Q is wrong more often than where q* is high."
+                                  if word == "fewer" and t["p"] < 0.05 else "the difference is within chance at this sample size."
+                                  if t["p"] >= 0.05 else "a wider search helps."))
+    return out
 
 
 def eval_tables(doc: dict) -> list[str]:
@@ -81,7 +121,22 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
                 if d["n"] == 1000:
                     lines.append(f"- Decision time, {r['backbone']} {r['image_size']}x{r['image_size']}, {d['sampler']}, N = 1000: "
                                  f"{d['ratio_to_embedding']:.2f}x one embedding ({d['decision_ms']:.1f} ms against "
-                                 f"{r['embedding_ms']:.1f} ms; target <= 1.1x): {verdict(d['ratio_to_embedding'] <= 1.1)}.")
+                                 f"{d.get('embedding_ms', r['embedding_ms']):.1f} ms; target <= 1.1x): "
+                                 f"{verdict(d['ratio_to_embedding'] <= 1.1)}.")
+            ratios = [d["ratio_to_embedding"] for d in r["decisions"]]
+            if min(ratios) < 1.0:
+                lines.append(f"  ({r['backbone']}: ratios down to {min(ratios):.2f} appear although a decision contains an "
+                             f"embedding: at load average {timing['machine']['load_average'][0]:g} the CPU time of one "
+                             "embedding varies by that much between calls.)")
+            small = [d for d in r["decisions"] if d["n"] == 1000]
+            if small and min(d["ratio_to_embedding"] for d in small) > 1.1:
+                extra = min(d["decision_ms"] - d.get("embedding_ms", r["embedding_ms"]) for d in small)
+                per_candidate, per_image = multiply_adds(r["backbone"], r["image_size"])
+                lines.append(f"  ({r['backbone']}: scoring and sampling 1000 candidates cost at least {extra:.1f} ms, more than "
+                             f"the {r['embedding_ms']:.1f} ms embedding itself: Net4's (P, F) branch and head take "
+                             f"{per_candidate / 1e3:.0f} thousand multiply-adds per candidate ({per_candidate * 1000 / 1e6:.0f} "
+                             f"million for 1000), its image encoder {per_image / 1e6:.0f} million per image, so no sampler "
+                             "can meet 1.1x at N = 1000 with this preset.)")
     for variant, result in doc["evals"].items():
         keep = reachable_mask(result)
         rnd, stay = method(result, "random"), method(result, "stay")
@@ -93,12 +148,12 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
             vs = paired(m, rnd, keep)
             lines.append(
                 f"- {variant} {m['method']}: success {pct(s)} of {int(keep.sum())} reachable starts (target >= 80 %: {verdict(s >= 0.8)}); "
-                f"random {pct(r)} (target >= 2x: {verdict(s >= 2 * r and s > 0)}; McNemar p = {vs['p']:.2g}); "
+                f"random {pct(r)} (target >= 2x: {verdict(s >= 2 * r and s > 0)}{_p(vs)}); "
                 f"oracle {pct(o)} (target within 10 points: {verdict(o - s <= 0.10)}).")
         paper = method(result, "paper")
         if paper:
             for m in result["methods"]:
-                if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm"):
+                if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm") and 5 * m["n"] <= paper["n"]:
                     ratio = m["n"] / paper["n"]
                     t = paired(m, paper, keep)
                     ok = (m["success_rate"] or 0) >= (paper["success_rate"] or 0) and ratio <= 0.2
@@ -106,7 +161,7 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
                                  f"{pct(paper['success_rate'])} with {m['n']} candidates per decision against {paper['n']} "
                                  f"({m['evaluations_per_decision']:.0f} against {paper['evaluations_per_decision']:.0f} model "
                                  "evaluations per decision as run: paper scores none where no demonstration lies within the bound) "
-                                 f"(target: paper's success with <= 1/5: {verdict(ok)}; McNemar p = {t['p']:.2g}).")
+                                 f"(target: paper's success with <= 1/5: {verdict(ok)}{_p(t)}).")
         del stay
     force = {v: r for v, r in doc["evals"].items()}
     main_label = next(iter(force.values()))["methods"][0]["method"] if force else None
@@ -122,6 +177,29 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
                              f"{t['n']} reachable force starts ({v} alone fixed {t['only_a']}, net1 alone {t['only_b']}; "
                              f"McNemar p = {t['p']:.2g}; target {v} >= 85 % and net1 clearly less: {verdict(ok)}).")
     return lines
+
+
+def multiply_adds(backbone: str, size: int) -> tuple[int, int]:
+    """Multiply-adds of Net4: per (P, F) candidate (its MLP and head), per image (the encoder)."""
+    import torch
+
+    from usdemo.model.network import build_model
+
+    model = build_model("net4", backbone, image_size=size).eval()
+    head = sum(m.in_features * m.out_features for part in (model.pose_force_mlp, model.head)
+               for m in part.modules() if isinstance(m, torch.nn.Linear))
+    counted = []
+
+    def conv_hook(module, inputs, output):
+        counted.append(output.numel() * module.in_channels * module.kernel_size[0] * module.kernel_size[1])
+
+    hooks = [m.register_forward_hook(conv_hook) for m in model.encoder.modules() if isinstance(m, torch.nn.Conv2d)]
+    with torch.inference_mode():
+        model.embed_image(torch.zeros(1, 3, size, size))
+    for h in hooks:
+        h.remove()
+    linear = sum(m.in_features * m.out_features for m in model.encoder.modules() if isinstance(m, torch.nn.Linear))
+    return head, sum(counted) + linear
 
 
 def timing_table(timing: dict) -> list[str]:
@@ -141,6 +219,16 @@ def timing_table(timing: dict) -> list[str]:
                        f"| {d['evaluations']} | {paper_way} |")
         out.append("")
     return out
+
+
+def _reused(doc: dict) -> str:
+    reused = [k for k, v in (doc.get("training") or {}).items() if v and v.get("reused")]
+    if not reused:
+        return ""
+    commits = sorted({(doc["training"][k].get("commit") or "?")[:10] for k in reused})
+    secs = sum(doc["training"][k].get("seconds") or 0 for k in reused)
+    return (f"; the models ({', '.join(reused)}) were trained by an earlier run of the same script with the same "
+            f"inputs (commit {', '.join(commits)}, {secs / 60:.1f} minutes of training) and reused")
 
 
 def provenance(doc: dict) -> str:
@@ -244,8 +332,13 @@ def guidance_md(doc: dict, timing: dict | None) -> str:
              f"Models: small backbone (64x64), trained on phantom subjects {', '.join(map(str, inp['train_subjects']))} "
              f"({inp['seconds']:g} s each at {inp['fps']:g} fps), image-only warm start {inp['warm_epochs']} epochs then "
              f"{inp['epochs']} joint epochs, every checkpoint chosen on training data (split 'none'); evaluated on "
-             f"subjects {', '.join(map(str, inp['eval_subjects']))}. The whole script took {doc['seconds'] / 60:.1f} minutes.", "",
-             "### Targets", "", *targets(doc, timing), "", *eval_tables(doc)]
+             f"subjects {', '.join(map(str, inp['eval_subjects']))}. "
+             + (f"The models were evaluated by {doc['parallel_parts']} runs of the script in parallel, merged with "
+                f"`--merge`; the longest took {doc['seconds'] / 60:.1f} minutes"
+                if doc.get("parallel_parts") else f"The whole script took {doc['seconds'] / 60:.1f} minutes")
+             + " on the shared 2-core machine" + _reused(doc) + ".", "",
+             "### Targets", "", *targets(doc, timing), "", "### What the numbers say", "", *findings(doc), "",
+             *eval_tables(doc)]
     if timing:
         lines += ["## Decision time (`bench/guidance.py`)", "",
                   f"CPU time of one process on one thread, medians of {timing['inputs']['repeats']} "
