@@ -53,11 +53,12 @@ def test_three_tabs_each_made_with_the_study(qtbot, study):
     assert [window.tabs.widget(i) for i in range(3)] == list(window.all_tabs())
     assert all(tab.study is study for tab in (window.annotate, window.model))
     assert window.acquire.session.study is study
-    text = window.model.text.text()
-    assert f"usdemo train {study.root}" in text and "usdemo evaluate" in text and "usdemo ablate" in text
-    assert not any(word in text.lower() for word in ("issue", "landed", "not part of this version"))
+    views = [window.model.views.tabText(i) for i in range(window.model.views.count())]
+    assert views == ["Train", "Runs", "Ablation", "Guide"]
     window.show_tab("model")
     assert window.tabs.currentWidget() is window.model
+    window.show_tab("guide")  # the Model tab's Guide view
+    assert window.tabs.currentWidget() is window.model and window.model.views.currentWidget() is window.model.guide
     assert study.name in window.windowTitle()
 
 
@@ -81,7 +82,7 @@ def test_studies_are_remembered_and_switched(qtbot, study, tmp_path):
     window.switch_study(other.root, create=False)
     assert window.study.root == other.root and window.acquire.session.study.root == other.root
     assert window.annotate.study.root == other.root and window.model.study.root == other.root
-    assert str(other.root) in window.model.text.text()
+    assert window.model.train.study.root == other.root and window.model.guide.study.root == other.root
     assert "other" in window.windowTitle()
 
 
