@@ -150,10 +150,11 @@ class RunSummary:
     split: dict
     history: list[dict]
     report: dict  # the best model scored on the validation subjects (report.json), {} until finished
+    label: str = ""  # the folder under runs/ (k-fold runs: "<run>/fold-NN-<subject>")
 
     @property
     def name(self) -> str:
-        return self.path.name
+        return self.label or self.path.name
 
     @property
     def finished(self) -> bool:
@@ -208,7 +209,12 @@ def list_runs(runs_dir: Path) -> list[RunSummary]:
     ablations = [a.path for a in list_ablations(runs_dir)]
     found = [p.parent for p in runs_dir.rglob("config.json")
              if not any(a in p.parents for a in ablations)]
-    return sorted((read_run(p) for p in found), key=lambda r: (r.path / "config.json").stat().st_mtime, reverse=True)
+    runs = []
+    for p in found:
+        run = read_run(p)
+        run.label = p.relative_to(runs_dir).as_posix()
+        runs.append(run)
+    return sorted(runs, key=lambda r: (r.path / "config.json").stat().st_mtime, reverse=True)
 
 
 def latest_run(runs_dir: Path) -> RunSummary | None:

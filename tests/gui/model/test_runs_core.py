@@ -101,3 +101,13 @@ def test_replay_decision_is_the_cli_decision_in_any_order(study):
     frames, q = run_to_end(replay.q_along(step=5))
     assert len(frames) == len(q) and np.isfinite(q).sum() >= len(q) - 2
     replay.close()
+
+
+def test_kfold_trains_one_run_per_subject_held_out(study):
+    from phantom_study import tiny_config
+
+    cfg = tiny_config(study, study.runs_dir / "folds").replace(epochs=1, warm_start_epochs=0, max_steps=1)
+    results = run_to_end(core.kfold_job(cfg))
+    assert [r.split["val_subjects"] for r in results] == [["SIM-01"], ["SIM-03"]]
+    labels = sorted(r.name for r in core.list_runs(study.runs_dir) if r.name.startswith("folds/"))
+    assert labels == ["folds/fold-01-SIM-01", "folds/fold-02-SIM-03"]

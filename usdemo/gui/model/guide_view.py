@@ -10,7 +10,6 @@ import pyqtgraph as pg
 from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import QGridLayout, QLabel, QSlider, QSplitter, QVBoxLayout, QWidget
 
-from usdemo.errors import UsdemoError
 from usdemo.gui.model.guide_controls import GuideControls
 from usdemo.gui.model.guide_widgets import CandidateCloud, ForceBars, OrientationView, QGauge, q_colour
 from usdemo.gui.worker import JobWorker
@@ -19,6 +18,18 @@ from usdemo.jobs import Progress
 from usdemo.model import runs as core
 
 FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with something to read
+
+
+def _open_job(checkpoint, recording, sampler, n, seed, study, stop):
+    """Load the model and the recording (off the GUI thread: a VGG-16 file is half a gigabyte), then Q along it."""
+    yield Progress("prepare", message=f"loading {checkpoint.parent.name}")
+    guide = RecordingGuide.load(checkpoint, recording, sampler, n, seed, study=study)
+    try:
+        frames, q = yield from guide.q_along(max(1, guide.n_frames // 300), stop)
+    except BaseException:
+        guide.close()
+        raise
+    return guide, frames, q
 
 
 def _decide_job(guide: RecordingGuide, frame: int):
@@ -55,6 +66,7 @@ class GuideView(QWidget):
         self.player.timeout.connect(self._tick)
         self.slider = QSlider(Qt.Horizontal)
         self.slider.sliderReleased.connect(lambda: self.go_to(self.slider.value()))
+        self.slider.valueChanged.connect(lambda v: None if self.slider.isSliderDown() else self.go_to(v))
         self.frame_label = QLabel()
         self.image_view = pg.GraphicsLayoutWidget()
         self.image_box = self.image_view.addViewBox(lockAspect=True, invertY=True)
@@ -137,21 +149,11 @@ class GuideView(QWidget):
             return False
         run = self.runs[c.run.currentIndex()]
         path = self.recordings[c.recording.currentIndex()]
-        try:
-            self.guide = RecordingGuide.load(run.checkpoint, path, c.sampler.currentText(), c.n.value(),
-                                             c.seed.value(), study=self.study.root)
-        except UsdemoError as exc:
-            self.notice.setText(str(exc))
-            self.message.emit("error", str(exc))
-            return False
-        self.notice.setText("")
+        args = (run.checkpoint, path, c.sampler.currentText(), c.n.value(), c.seed.value(), self.study.root)
+        self.notice.setText(f"opening {run.name} on {path.name}…")
         self.decisions.clear()
-        n = self.guide.n_frames
-        self.slider.setRange(0, n - 1)
-        self._labels()
-        step = max(1, n // 300)
-        self.worker = JobWorker(lambda stop: self.guide.q_along(step, stop), "Q along", self)
-        self.worker.finished.connect(self._q_ready)
+        self.worker = JobWorker(lambda stop: _open_job(*args, stop), "guide", self)
+        self.worker.finished.connect(self._opened)
         self.worker.failed.connect(self._failed)
         self.worker.start()
         return True
@@ -170,9 +172,14 @@ class GuideView(QWidget):
         what = "annotators' merged labels" if g.label_source == "merged" else "phantom truth labels"
         self.labels_title.setText(f"Beneath: {what} (green good, red bad, grey undecided)")
 
-    def _q_ready(self, result) -> None:
+    def _opened(self, result) -> None:
         self.worker = None
-        frames, q = result
+        self.guide, frames, q = result
+        self.notice.setText("")
+        self.slider.blockSignals(True)
+        self.slider.setRange(0, self.guide.n_frames - 1)
+        self.slider.blockSignals(False)
+        self._labels()
         self.q_curve.setData(frames[np.isfinite(q)], q[np.isfinite(q)])
         spread = np.arange(0, self.guide.n_frames, max(1, self.guide.n_frames // 20))
         self.first = [int(i) for i in spread if self.guide.valid(i)][:FIRST_DECISIONS]
@@ -224,7 +231,9 @@ class GuideView(QWidget):
     # -- drawing ----------------------------------------------------------------------------------
     def show_decision(self, frame: int, d, image) -> None:
         self.frame = frame
+        self.slider.blockSignals(True)
         self.slider.setValue(frame)
+        self.slider.blockSignals(False)
         self.cursor.setValue(frame)
         self.image.setImage(image, autoLevels=False, levels=(0, 255))
         if d is None:

@@ -66,13 +66,6 @@ class QGauge(QWidget):
         p.end()
 
 
-def _plot(title: str) -> pg.PlotWidget:
-    plot = pg.PlotWidget(title=title)
-    plot.setBackground("w")
-    plot.showGrid(x=True, y=True, alpha=0.3)
-    return plot
-
-
 class OrientationView(pg.PlotWidget):
     """Roll against pitch (degrees, usdemo.quaternion's convention): an arrow from where the probe is to the proposal."""
 

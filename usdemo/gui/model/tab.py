@@ -62,8 +62,9 @@ class ModelTab(QWidget):
         """For a screenshot: the guide view has made its first decisions (or has nothing to show)."""
         if VIEWS[self.views.currentIndex()] != "guide" or not self.guide.runs:
             return True
-        return len(self.guide.decisions) >= min(FIRST_DECISIONS, self.guide.guide.n_frames if self.guide.guide else 0) \
-            and self.guide.worker is None and self._guide_opened
+        if not self._guide_opened or self.guide.worker is not None or self.guide.guide is None:
+            return False
+        return len(self.guide.decisions) >= min(FIRST_DECISIONS, self.guide.guide.n_frames)
 
     def set_study(self, study: Study) -> None:
         self.study = study

@@ -199,7 +199,9 @@ class TrainView(QWidget):
         self.clock.update(record)
         self.progress.setValue(int(1000 * self.clock.fraction))
         if record.kind == "epoch":
-            self.curves.add_epoch(record.metrics)
+            # k-fold: every fold counts its epochs from 1; the curves run on through the folds.
+            self.curves.add_epoch({**record.metrics, "global_epoch": len(self.curves.rows) + 1}
+                                  if record.stage.startswith("fold") else record.metrics)
         if record.kind in ("step", "epoch"):
             where = f"{record.stage} epoch {record.epoch}/{record.epochs}"
             self.status.setText(f"{where}: {self.clock.describe()}")
