@@ -186,3 +186,18 @@ def test_live_guidance_on_the_simulated_rig_while_recording(qtbot, study, make_t
         assert rec.complete
     for name, st in acquire.session.last_status.streams.items():
         assert st.queue_drops == 0, f"{name}: the recorder dropped {st.queue_drops} samples while guidance ran"
+
+
+def test_ablation_launch_watch_table_and_chart(qtbot, study):
+    tab = _tab(qtbot, study)
+    _tiny(tab.train.form, epochs=1)
+    tab.show_view("ablation")
+    view = tab.ablation
+    view.runs.setValue(1)
+    qtbot.mouseClick(view.launch, Qt.LeftButton)
+    assert view.stop_button.isEnabled() and view.progress.maximum() == 4  # Net1-Net4, no warm start
+    qtbot.waitUntil(lambda: view.worker is None, timeout=TIMEOUT_MS)
+    assert view.status.text() == "ablation finished"
+    assert view.log.count() == 4 and view.progress.value() == 4
+    assert [view.table.item(r, 0).text() for r in range(view.table.rowCount())] == ["Net1", "Net2", "Net3", "Net4"]
+    assert view.chart.pixmap() is not None and not view.chart.pixmap().isNull()

@@ -6,7 +6,7 @@ import math
 
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QGridLayout, QLabel, QTableWidget, QTableWidgetItem, QWidget
+from PySide6.QtWidgets import QGridLayout, QLabel, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
 from usdemo.gui.model.curves import CurvesView
 from usdemo.model.runs import RunSummary
@@ -35,28 +35,31 @@ class RunDetail(QWidget):
         self.title = QLabel()
         self.curves = CurvesView()
         self.confusion = QTableWidget(2, 2)
-        self.confusion.setMaximumHeight(110)
+        self.confusion.setFixedHeight(96)
         self.per_subject = QTableWidget()
+        self.per_subject.setMaximumHeight(150)
         self.roc = pg.PlotWidget(title="ROC curve")
         self.roc.setBackground("w")
         self.roc.setLabel("bottom", "false positive rate")
         self.roc.setLabel("left", "true positive rate")
         self.roc.setXRange(0, 1)
         self.roc.setYRange(0, 1)
+        self.roc.setMinimumHeight(220)
         self.roc.plot([0, 1], [0, 1], pen=pg.mkPen("#bbb", style=Qt.DashLine))
         self.roc_curve = self.roc.plot([], [], pen=pg.mkPen("#9467bd", width=2))
         self.roc_note = QLabel()
         self.roc_note.setWordWrap(True)
         self.source = QLabel()
         self.source.setWordWrap(True)
+        side = QVBoxLayout()
+        for w in (self.source, self.confusion, self.per_subject):
+            side.addWidget(w)
+        side.addWidget(self.roc, 1)
+        side.addWidget(self.roc_note)
         grid = QGridLayout(self)
         grid.addWidget(self.title, 0, 0, 1, 2)
-        grid.addWidget(self.curves, 1, 0, 3, 1)
-        grid.addWidget(self.source, 1, 1)
-        grid.addWidget(self.confusion, 2, 1)
-        grid.addWidget(self.per_subject, 3, 1)
-        grid.addWidget(self.roc, 4, 1)
-        grid.addWidget(self.roc_note, 5, 1)
+        grid.addWidget(self.curves, 1, 0)
+        grid.addLayout(side, 1, 1)
         grid.setColumnStretch(0, 3)
         grid.setColumnStretch(1, 2)
 
