@@ -34,11 +34,11 @@ def method(result: dict, label: str) -> dict | None:
     return next((m for m in result["methods"] if m["method"] == label), None)
 
 
-def paired(a: dict, b: dict, keep: np.ndarray) -> dict:
+def paired(a: dict, b: dict, keep: np.ndarray, kind: str | None = None) -> dict:
     """McNemar's exact test on the starts in ``keep``: did a succeed where b failed, and back."""
     if "steps_per_start" not in a or "steps_per_start" not in b:  # a result file without per-start outcomes
-        return {"a": a["success_rate"], "b": b["success_rate"], "only_a": 0, "only_b": 0, "p": float("nan"),
-                "n": int(keep.sum())}
+        rate = (lambda m: m["per_kind"][kind]["success_rate"]) if kind else (lambda m: m["success_rate"])
+        return {"a": rate(a), "b": rate(b), "only_a": None, "only_b": None, "p": float("nan"), "n": int(keep.sum())}
     sa = np.array([s is not None for s in a["steps_per_start"]])[keep]
     sb = np.array([s is not None for s in b["steps_per_start"]])[keep]
     table = [[int(np.sum(sa & sb)), int(np.sum(sa & ~sb))], [int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))]]
@@ -171,11 +171,14 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
         for v in ("net2", "net4"):
             if v in force:
                 m = method(force[v], main_label)
-                t = paired(m, n1, keep)
-                ok = (t["a"] or 0) >= 0.85 and (t["a"] or 0) > (t["b"] or 0) and t["p"] < 0.05
+                t = paired(m, n1, keep, "force")
+                clearly = t["p"] < 0.05 if t["p"] == t["p"] else (t["a"] or 0) - (t["b"] or 0) >= 0.2
+                ok = (t["a"] or 0) >= 0.85 and (t["a"] or 0) > (t["b"] or 0) and clearly
+                detail = (f"{v} alone fixed {t['only_a']}, net1 alone {t['only_b']}; McNemar p = {t['p']:.2g}"
+                          if t["p"] == t["p"] else "no per-start outcomes in this file: 'clearly' read as >= 20 points")
                 lines.append(f"- Starts bad by force, {main_label}: {v} {pct(t['a'])} against net1 {pct(t['b'])} on "
-                             f"{t['n']} reachable force starts ({v} alone fixed {t['only_a']}, net1 alone {t['only_b']}; "
-                             f"McNemar p = {t['p']:.2g}; target {v} >= 85 % and net1 clearly less: {verdict(ok)}).")
+                             f"{t['n']} reachable force starts ({detail}; target {v} >= 85 % and net1 clearly less: "
+                             f"{verdict(ok)}).")
     return lines
 
 
@@ -233,7 +236,8 @@ def _reused(doc: dict) -> str:
 
 def provenance(doc: dict) -> str:
     dirty = " (with uncommitted changes)" if doc.get("dirty") else ""
-    return f"commit `{doc.get('commit', '?')[:10]}`{dirty}, `{doc.get('command', '')}`"
+    note = f"; note: {doc['provenance_note']}" if doc.get("provenance_note") else ""
+    return f"commit `{doc.get('commit', '?')[:10]}`{dirty}, `{doc.get('command', '')}`{note}"
 
 
 USAGE = """# Guidance
