@@ -356,16 +356,18 @@ def performance_section(doc: dict, timing: dict | None) -> str:
     if timing:
         for r in timing["results"]:
             row = {d["sampler"]: d for d in r["decisions"] if d["n"] == 1000}
-            lines.append(f"- {r['backbone']} {r['image_size']}x{r['image_size']}, one thread: one embedding "
-                         f"{r['embedding_ms']:.1f} ms; a decision with N = 1000: "
+            emb = float(np.median([v.get("embedding_ms", r["embedding_ms"]) for v in row.values()]))
+            lines.append(f"- {r['backbone']} {r['image_size']}x{r['image_size']}, one thread (CPU time): one embedding "
+                         f"{emb:.1f} ms; a decision with N = 1000: "
                          + ", ".join(f"{k} {v['decision_ms']:.1f} ms ({v['ratio_to_embedding']:.2f}x)" for k, v in row.items())
                          + f"; the paper's way (whole network per candidate) {r['full_forward']['per_candidate_ms'] * 1000 / 1e3:.1f} s"
                          " (extrapolated).")
     for variant, result in doc["evals"].items():
-        m = result["methods"][0]
-        lines.append(f"- Closed loop, {variant} {m['method']}: {pct(m['success_rate'])} of "
-                     f"{m['counts']['reachable']} reachable held-out starts within {result['steps']} steps "
-                     f"(random {pct(method(result, 'random')['success_rate'])}).")
+        model = [m for m in result["methods"] if m["scorer"] == "model"]
+        oracle = max((m for m in result["methods"] if m["scorer"] == "oracle"), key=lambda m: m["success_rate"] or 0)
+        lines.append(f"- Closed loop, {variant}, success on {model[0]['counts']['reachable']} reachable held-out starts "
+                     f"within {result['steps']} steps: " + ", ".join(f"{m['method']} {pct(m['success_rate'])}" for m in model)
+                     + f"; random {pct(method(result, 'random')['success_rate'])}, best oracle {pct(oracle['success_rate'])}.")
     lines += ["", f"Details and targets: [guidance.md](guidance.md) ({provenance(doc)}).", END]
     return "\n".join(lines)
 
