@@ -176,6 +176,7 @@ class GuideView(QWidget):
         self.worker = None
         self.guide, frames, q = result
         self.notice.setText("")
+        self.timeline.setTitle("Q along the recording (line), proposals (dots)")
         self.slider.blockSignals(True)
         self.slider.setRange(0, self.guide.n_frames - 1)
         self.slider.blockSignals(False)
@@ -283,6 +284,9 @@ class GuideView(QWidget):
         acquisition = session.acquisition
         self.live_times, self.decisions = [], {}
         self.live_q: list[float] = []
+        self.labels_strip.clear()
+        self.labels_title.setText("Live: no labels yet (the timeline counts decisions)")
+        self.timeline.setTitle("Q of each live decision")
 
         def job(stop):
             from usdemo.guide.decision import load_guide
