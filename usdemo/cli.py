@@ -160,11 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler="usdemo.commands.demo:run")
 
     from usdemo.commands.gui import add_parser as add_gui_parser
+    from usdemo.commands.interop import add_parsers as add_interop_parsers
     from usdemo.commands.labels import add_parser as add_labels_parser
     from usdemo.commands.model import add_parsers as add_model_parsers
 
     add_labels_parser(sub)
     add_model_parsers(sub)
+    add_interop_parsers(sub)
     add_gui_parser(sub)
     return parser
 
@@ -175,8 +177,10 @@ def _resolve(spec: str):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from usdemo.commands.interop import legacy_export
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(legacy_export(list(sys.argv[1:] if argv is None else argv)))
     if args.command is None:  # plain `usdemo` opens the app
         args = parser.parse_args(["gui"] if not args.debug else ["--debug", "gui"])
     try:

@@ -44,7 +44,7 @@ def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> Non
 
 
 def add_parsers(sub) -> None:
-    """Add train, evaluate, ablate and export to an argparse subparsers object."""
+    """Add train, evaluate and ablate to an argparse subparsers object (export: commands/interop.py)."""
     p = sub.add_parser("train", help="train the quality model on labelled recordings",
                        description="Train the multi-modal quality model (image, probe pose, contact force -> good/bad): "
                        "an image-only warm start, then joint training. Validation holds one subject out.")
@@ -79,14 +79,7 @@ def add_parsers(sub) -> None:
     _training_options(p, ablation=True)
     p.set_defaults(handler="usdemo.commands.model:ablate")
 
-    p = sub.add_parser("export", help="export a trained model to ONNX (needs the 'onnx' extra)",
-                       description="Write an ONNX graph: inputs image (B,3,H,W) RGB in [0,1], pose (B,4) wxyz, "
-                       "wrench (B,6); outputs logits (B,2) and p_good (B,). Checked against onnxruntime when installed.")
-    p.add_argument("checkpoint", metavar="CKPT")
-    p.add_argument("out", metavar="MODEL.onnx")
-    p.add_argument("--opset", type=_number(int, 9), default=17)
-    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
-    p.set_defaults(handler="usdemo.commands.model:export")
+    # `usdemo export onnx` is registered with the export family in usdemo/commands/interop.py.
 
 
 # argparse name -> TrainConfig field

@@ -268,6 +268,9 @@ class Recording:
     def frame_samples(self, *, max_gap_s: float | None = 0.1, lags_ns: Mapping[str, int] | None = None) -> FrameSamples:
         """Pose and force at each video frame's time.
 
+        A recording without a pose (force) stream gives NaN there, with
+        ``pose_valid`` (``force_valid``) False for every frame.
+
         ``max_gap_s``: a frame whose two neighbouring pose (force) samples are further
         apart than this is not valid (an IMU unplugged for a second has no pose to
         give); None accepts any gap. ``lags_ns``: per stream, how late its timestamps
@@ -279,6 +282,10 @@ class Recording:
         gap = None if max_gap_s is None else int(round(max_gap_s * 1e9))
         out = {}
         for name in ("imu", "ft"):
+            if name not in self.streams:  # a video-only recording (e.g. a DICOM cine): nothing to sample
+                width = 4 if name == "imu" else 6
+                out[name] = (np.full((len(t_frames), width), np.nan), np.zeros(len(t_frames), dtype=bool))
+                continue
             t, values = self._samples(name)
             b = interp.bracket(true_t + int(lags.get(name, 0)), t)
             ok = b.inside if gap is None else b.inside & (b.span_ns <= gap)
