@@ -45,9 +45,17 @@ def format_summary(summary: dict) -> str:
     lines.append(f"  duration {summary['duration_s']:.2f} s"
                  + (f"   frames {shape[1]}x{shape[0]}" if shape else "")
                  + (f"   compression {comp}" if comp else ""))
+    reader = summary.get("video_reader")
+    if reader:
+        lines.append(f"  reading  video filter {reader['filter']}: needs {reader['needs']}"
+                     + ("" if reader["portable"] else f"; `usdemo export h5 {summary['path']} COPY.h5 --portable` "
+                        "writes a gzip copy any HDF5 tool reads"))
     lines.append("  streams:")
     for name, s in summary["streams"].items():
         lines.extend(_fmt_stream(name, s))
+    absent = [what for what, name in (("probe pose (imu)", "imu"), ("force (ft)", "ft")) if name not in summary["streams"]]
+    if absent and "video" in summary["streams"]:
+        lines.append(f"  no {' or '.join(absent)}: frames can be viewed and labelled; training needs pose and force")
     ev = summary["events"]
     kinds = ", ".join(f"{k} {v}" for k, v in sorted(ev["by_kind"].items()))
     lines.append(f"  events   {ev['count']}" + (f" ({kinds})" if kinds else ""))
@@ -57,13 +65,17 @@ def format_summary(summary: dict) -> str:
 
 
 def run(args) -> int:
+    from usdemo.interop.portable import reader_needs
     from usdemo.recording import Recording
 
     summaries, failed = [], []
     for path in args.files:
         try:
             with Recording.open(path) as rec:
-                summaries.append(rec.summary())
+                summary = rec.summary()
+            if summary.get("compression") is not None:
+                summary["video_reader"] = reader_needs(summary["compression"])
+            summaries.append(summary)
         except UsdemoError as exc:
             if len(args.files) == 1:
                 raise

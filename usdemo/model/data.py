@@ -189,6 +189,10 @@ def frame_labels(rec, path: Path, source: str, study: Path | None = None) -> tup
 
 def samples_of_recording(rec, path: Path, labels: str = "auto", study: Path | None = None) -> tuple[SourceInfo, dict]:
     """The labelled, sensor-valid frames of one open recording."""
+    absent = [what for what, name in (("probe pose (imu)", "imu"), ("contact force (ft)", "ft")) if name not in rec.streams]
+    if absent:
+        raise RecordingError(f"{path.name} has no {' and no '.join(absent)} stream (a video-only recording, e.g. an "
+                             "imported DICOM cine): the quality model needs image, pose and force; leave it out of DATA")
     values, label_source = frame_labels(rec, path, labels, study)
     if len(values) < rec.n_frames:
         raise RecordingError(f"{path.name}: labels cover {len(values)} frames, the video has {rec.n_frames}; merge the labels again")

@@ -1,0 +1,128 @@
+"""DICOM cines into video-only recordings: pydicom's shipped example and cines made here."""
+
+import numpy as np
+import pydicom
+import pytest
+from pydicom import examples
+from pydicom.dataset import Dataset, FileMetaDataset
+from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+from usdemo.cli import main
+from usdemo.interop import InteropError
+from usdemo.interop.dicom_import import import_dicom
+from usdemo.jobs import run_to_end
+from usdemo.recording import Recording
+
+IDENTIFYING = ("PatientName", "PatientID", "PatientBirthDate", "StudyDate", "InstitutionName", "StudyInstanceUID")
+
+
+def _all_text(rec) -> str:
+    parts = [f"{k}={v}" for k, v in rec.attrs.items()]
+    for name in rec.streams:
+        parts += [f"{k}={v}" for k, v in rec.stream(name).attrs.items()]
+    parts += [e.detail for e in rec.events]
+    return "\n".join(parts)
+
+
+def test_pydicom_example_cine_imports_as_rgb_without_identifiers(tmp_path, capsys):
+    src = examples.get_path("ybr_color")
+    ds = pydicom.dcmread(src)
+    out = tmp_path / "cine.h5"
+    assert main(["import", "dicom", str(src), str(out), "--subject", "S11"]) == 0
+    captured = capsys.readouterr()
+    assert "no patient name, ID, date or institution is copied" in captured.err
+    assert "30 frames 320x240" in captured.out
+    with Recording.open(out) as rec:
+        assert rec.streams == ["video"] and rec.subject == "S11" and rec.n_frames == 30
+        assert np.array_equal(rec.stream("video").t_ns, np.rint(np.arange(30) * 33.333e6).astype(np.int64))
+        frame = rec.frame(10).astype(float)
+        # An ultrasound B-mode picture is gray: decoded YCbCr would leave Cb, Cr near 128 instead.
+        tissue = frame.mean(axis=2) > 40
+        assert np.abs(frame[tissue] - frame[tissue].mean(axis=1, keepdims=True)).mean() < 6
+        text = _all_text(rec)
+        for key in IDENTIFYING:
+            assert key not in text
+            value = str(ds.get(key, "") or "")
+            if len(value) >= 3:
+                assert value not in text, key
+        assert rec.stream("video").attrs["PhotometricInterpretation"] == "YBR_FULL_422"
+        fs = rec.frame_samples()
+        assert not fs.valid.any() and np.isnan(fs.quat).all()
+
+
+def _cine(path, photometric: str, frames: np.ndarray, **timing) -> str:
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.3.1"
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = meta.MediaStorageSOPClassUID
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.Modality = "US"
+    ds.PatientName = "Doe^Jane"
+    ds.PatientID = "MRN-123456"
+    n, rows, cols = frames.shape[:3]
+    ds.NumberOfFrames, ds.Rows, ds.Columns = n, rows, cols
+    ds.SamplesPerPixel = 1 if frames.ndim == 3 else 3
+    if ds.SamplesPerPixel == 3:
+        ds.PlanarConfiguration = 0
+    ds.PhotometricInterpretation = photometric
+    ds.BitsAllocated = ds.BitsStored = 8
+    ds.HighBit = 7
+    ds.PixelRepresentation = 0
+    for key, value in timing.items():
+        setattr(ds, key, value)
+    ds.PixelData = np.ascontiguousarray(frames).tobytes()
+    ds.save_as(path, enforce_file_format=True)
+    return str(path)
+
+
+def test_monochrome_cine_with_frame_time_vector(tmp_path):
+    frames = np.random.default_rng(1).integers(0, 256, (4, 8, 10), dtype=np.uint8)
+    src = _cine(tmp_path / "mono.dcm", "MONOCHROME2", frames, FrameTimeVector=[0, 40, 50, 60])
+    out = tmp_path / "mono.h5"
+    result = run_to_end(import_dicom(src, out, subject="S12"))
+    assert result.frame_time_source == "Frame Time Vector"
+    with Recording.open(out) as rec:
+        assert np.array_equal(rec.stream("video").t_ns, [0, 40_000_000, 90_000_000, 150_000_000])
+        assert np.array_equal(rec.frames(range(4)), np.repeat(frames[..., None], 3, axis=3))
+        assert "Doe" not in _all_text(rec) and "MRN-123456" not in _all_text(rec)
+
+
+def test_ybr_full_cine_with_cine_rate_becomes_rgb(tmp_path):
+    rgb = np.random.default_rng(2).integers(0, 256, (3, 6, 8, 3), dtype=np.uint8)
+    from pydicom.pixels import convert_color_space
+
+    ybr = convert_color_space(rgb, "RGB", "YBR_FULL")
+    src = _cine(tmp_path / "ybr.dcm", "YBR_FULL", ybr, CineRate=25)
+    out = tmp_path / "ybr.h5"
+    run_to_end(import_dicom(src, out, subject="S13"))
+    with Recording.open(out) as rec:
+        assert np.array_equal(rec.stream("video").t_ns, [0, 40_000_000, 80_000_000])
+        assert np.abs(rec.frames(range(3)).astype(int) - rgb).max() <= 2  # YCbCr round-off
+
+
+def test_untimed_cine_needs_fps_and_subject_is_required(tmp_path, capsys):
+    rgb = np.zeros((2, 4, 4, 3), np.uint8)
+    src = _cine(tmp_path / "rgb.dcm", "RGB", rgb)
+    with pytest.raises(InteropError, match="give --fps"):
+        run_to_end(import_dicom(src, tmp_path / "a.h5", subject="S1"))
+    assert not (tmp_path / "a.h5").exists()
+    assert main(["import", "dicom", src, str(tmp_path / "b.h5"), "--subject", "S1", "--fps", "10"]) == 0
+    with Recording.open(tmp_path / "b.h5") as rec:
+        assert rec.stream("video").t_ns[1] == 100_000_000
+    with pytest.raises(SystemExit):
+        main(["import", "dicom", src, str(tmp_path / "c.h5")])
+    assert "--subject" in capsys.readouterr().err
+    assert main(["import", "dicom", str(tmp_path / "nothing.dcm"), str(tmp_path / "d.h5"), "--subject", "S1"]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_missing_jpeg_decoder_names_the_package(tmp_path, monkeypatch):
+    from pydicom.pixels.decoders.base import Decoder
+
+    monkeypatch.setattr(Decoder, "is_available", property(lambda self: False))
+    with pytest.raises(InteropError, match=r"JPEG Baseline.*pip install pillow"):
+        run_to_end(import_dicom(examples.get_path("ybr_color"), tmp_path / "x.h5", subject="S1"))
+    assert not (tmp_path / "x.h5").exists()
