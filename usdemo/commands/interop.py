@@ -118,6 +118,18 @@ def legacy_export(argv: list[str]) -> list[str]:
     return argv[: i + 1] + ["onnx"] + argv[i + 1:]
 
 
+def _require(*modules: str) -> None:
+    """A one-line error naming the missing packages of the 'interop' extra, before any work."""
+    import importlib.util
+
+    from usdemo.errors import ConfigError
+
+    pip = {"rosbags": "rosbags", "pydicom": "pydicom", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support"}
+    missing = [pip[m] for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ConfigError(f"this needs {', '.join(missing)}: pip install 'usdemo[interop]' (or pip install {' '.join(missing)})")
+
+
 def _run(job, desc: str) -> int:
     from usdemo.jobs import run_in_terminal
 
@@ -132,6 +144,7 @@ def import_bag(args) -> int:
     from usdemo.errors import ConfigError
     from usdemo.interop import bag_import
 
+    _require("rosbags")
     if args.list:
         print(bag_import.format_topics(args.bag, bag_import.list_topics(args.bag)))
         return 0
@@ -148,6 +161,7 @@ def import_bag(args) -> int:
 def import_dicom(args) -> int:
     from usdemo.interop.dicom_import import import_dicom as job_of
 
+    _require("pydicom")
     print(f"usdemo: the subject is stored as {args.subject!r}; no patient name, ID, date or institution "
           "is copied from the DICOM header", file=sys.stderr)
     return _run(job_of(args.dicom, args.out, subject=args.subject, operator=args.operator, notes=args.notes,
@@ -163,6 +177,7 @@ def export_plus(args) -> int:
 def export_mcap(args) -> int:
     from usdemo.interop.mcap_export import export_mcap as job_of
 
+    _require("mcap", "mcap_ros2", "rosbags")
     return _run(job_of(args.recording, args.out, images=args.images, jpeg_quality=args.jpeg_quality, study=args.study), "export")
 
 
