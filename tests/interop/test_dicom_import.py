@@ -31,7 +31,7 @@ def test_pydicom_example_cine_imports_as_rgb_without_identifiers(tmp_path, capsy
     assert main(["import", "dicom", str(src), str(out), "--subject", "S11"]) == 0
     captured = capsys.readouterr()
     assert "no patient name, ID, date or institution is copied" in captured.err
-    assert "30 frames 320x240" in captured.out
+    assert "30 frames 320x240" in captured.out and "Burned In Annotation is NOT STATED" in captured.out
     with Recording.open(out) as rec:
         assert rec.streams == ["video"] and rec.subject == "S11" and rec.n_frames == 30
         assert np.array_equal(rec.stream("video").t_ns, np.rint(np.arange(30) * 33.333e6).astype(np.int64))
@@ -46,6 +46,7 @@ def test_pydicom_example_cine_imports_as_rgb_without_identifiers(tmp_path, capsy
             if len(value) >= 3:
                 assert value not in text, key
         assert rec.stream("video").attrs["PhotometricInterpretation"] == "YBR_FULL_422"
+        assert any(e.kind == "warning" and e.detail.startswith("Burned In Annotation") for e in rec.events)
         fs = rec.frame_samples()
         assert not fs.valid.any() and np.isnan(fs.quat).all()
 

@@ -143,6 +143,8 @@ def import_dicom(dcm, out, *, subject: str, operator: str = "", notes: str = "",
         r = regions[0]
         if r.get("PhysicalUnitsXDirection") == 3 and r.get("PhysicalDeltaX") is not None:  # 3 = cm
             attrs["pixel_spacing_mm"] = [float(r.PhysicalDeltaX) * 10, float(r.get("PhysicalDeltaY", r.PhysicalDeltaX)) * 10]
+    burned = str(ds.get("BurnedInAnnotation", "") or "not stated").upper()
+    attrs["burned_in_annotation"] = burned
     rate = 1e9 / float(np.median(np.diff(t_ns))) if n > 1 else 0.0
     writer = RecordingWriter(
         out, subject=subject, operator=operator, notes=notes, frame_shape=(rows, cols), compression=compression,
@@ -152,6 +154,9 @@ def import_dicom(dcm, out, *, subject: str, operator: str = "", notes: str = "",
     )
     try:
         writer.event(0, "import", f"imported from DICOM {path.name} by usdemo import dicom; no patient identifiers copied")
+        if burned != "NO":
+            writer.event(0, "warning", f"Burned In Annotation: {burned}; the frames are copied as they are and may show "
+                                       "text the scanner drew on them: check them before sharing")
         bits = int(ds.get("BitsStored", 8) or 8)
         yield Progress("prepare", stage="decode", message=f"{n} frames, {photometric}, {attrs['transfer_syntax']}")
         for i, frame in enumerate(iter_pixels(ds, as_rgb=True)):
@@ -171,6 +176,9 @@ def import_dicom(dcm, out, *, subject: str, operator: str = "", notes: str = "",
         raise
     message = (f"wrote {out}: {n} frames {cols}x{rows} ({timing}), subject {subject.strip()}; "
                "no patient identifiers were copied from the DICOM header")
+    if burned != "NO":
+        message += (f"; Burned In Annotation is {burned}: text drawn on the frames is kept as it is, "
+                    "check the frames before sharing them")
     result = DicomImportResult(out, n, timing, message)
     yield Progress("done", message=message, result=result)
     return result

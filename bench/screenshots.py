@@ -1,0 +1,116 @@
+"""The user guide's screenshots, taken from the real app on a small simulated study.
+
+    python bench/screenshots.py                    # writes docs/img/guide-*.png
+    python bench/screenshots.py --out /tmp/shots --keep-study /tmp/study
+
+Builds a study the way its users would (usdemo simulate, labels simulate/merge, import
+dicom of pydicom's example cine, import bag of an MCAP export), then runs
+``usdemo gui --screenshot FILE --tab TAB --study DIR`` for each step of
+docs/user-guide.md. Writes ``guide-screenshots.json`` beside the pictures: the git
+commit, the commands and the inputs, so a picture can be traced and regenerated after
+the GUI changes. Needs the ``interop`` extra (pydicom, rosbags, mcap).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _usdemo(args: list[str], log: list) -> str:
+    cmd = [sys.executable, "-m", "usdemo", *args]
+    t = time.monotonic()
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ, "QT_QPA_PLATFORM": "offscreen"})
+    log.append({"command": "usdemo " + " ".join(args), "seconds": round(time.monotonic() - t, 1), "exit": done.returncode})
+    if done.returncode != 0:
+        raise SystemExit(f"screenshots: `usdemo {' '.join(args)}` failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+    return done.stdout
+
+
+def _commit() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def build_studies(work: Path, log: list) -> dict[str, Path]:
+    """A clinic study (two simulated subjects, labelled) and a research study (imported cine and bag)."""
+    from pydicom import examples
+
+    clinic, research = work / "clinic-study", work / "research-study"
+    recs = []
+    for k in (1, 2):
+        path = clinic / "recordings" / f"SIM-{k:02d}_demo.h5"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _usdemo(["simulate", str(path), "--subject", str(k), "--seconds", "8", "--size", "320x240", "--seed", str(k)], log)
+        recs.append(str(path))
+    for rec in recs:
+        _usdemo(["labels", "simulate", rec, "--annotators", "3", "--study", str(clinic)], log)
+    _usdemo(["labels", "merge", *recs, "--study", str(clinic)], log)
+    (research / "recordings").mkdir(parents=True, exist_ok=True)
+    _usdemo(["import", "dicom", str(examples.get_path("ybr_color")), str(research / "recordings" / "S90_cine.h5"),
+             "--subject", "S90"], log)
+    mcap = work / "from-another-lab.mcap"
+    _usdemo(["export", "mcap", recs[0], str(mcap)], log)
+    _usdemo(["import", "bag", str(mcap), str(research / "recordings" / "S91_bag.h5"), "--subject", "S91",
+             "--video-topic", "/usdemo/image/compressed", "--imu-topic", "/usdemo/imu", "--ft-topic", "/usdemo/wrench"], log)
+    # The simulated rig at 30 fps, so a busy machine taking the picture shows the rig as a clinic sees it.
+    rig = work / "sim-rig.toml"
+    rig.write_text('[video]\ndriver = "sim"\nwidth = 640\nheight = 480\nfps = 30\n[imu]\ndriver = "sim"\n'
+                   '[ft]\ndriver = "sim"\n[simulation]\nsubject = 1\n', encoding="utf-8")
+    return {"clinic": clinic, "research": research, "rig": rig}
+
+
+SHOTS = [
+    # (file, tab, study key, seconds of live view, the step of docs/user-guide.md it shows)
+    ("guide-record.png", "acquire", "clinic", 3.0, "sonographer: the Acquire tab with the rig live"),
+    ("guide-annotate.png", "annotate", "clinic", 2.0, "annotator: labelling a recording in the Annotate tab"),
+    ("guide-import.png", "annotate", "research", 2.0, "researcher: an imported recording opened in the Annotate tab"),
+]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "img", help="folder for the PNGs (default docs/img)")
+    parser.add_argument("--keep-study", type=Path, help="build the studies here and keep them (default: a temporary folder)")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    log: list = []
+    work = args.keep_study or Path(tempfile.mkdtemp(prefix="usdemo-shots-"))
+    studies = build_studies(work, log)
+    written = []
+    for name, tab, key, wait, what in SHOTS:
+        target = args.out / name
+        if target.exists():
+            target.unlink()  # a screenshot is regenerated, unlike a recording
+        rig = ["--rig", str(studies["rig"])] if tab == "acquire" else []
+        _usdemo(["gui", "--screenshot", str(target), "--tab", tab, "--study", str(studies[key]), "--wait", str(wait), *rig], log)
+        written.append({"file": name, "tab": tab, "study": key, "shows": what})
+        print(f"{name:<22} {tab:<9} {what}")
+    manifest = {
+        "commit": _commit(),
+        "made_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "python": sys.version.split()[0],
+        "screenshots": written,
+        "commands": log,
+        "inputs": {"dicom": "pydicom.examples ybr_color (examples_ybr_color.dcm)", "simulated_subjects": [1, 2]},
+    }
+    (args.out / "guide-screenshots.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    print(f"wrote {len(written)} screenshots and guide-screenshots.json to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
