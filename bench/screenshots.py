@@ -73,15 +73,69 @@ def build_studies(work: Path, log: list) -> dict[str, Path]:
     return {"clinic": clinic, "research": research, "rig": rig}
 
 
+def annotate_shot(study_dir: str, out: str, annotator: str, frame: int, review: bool) -> int:
+    """(Run in its own process.) The Annotate tab with ``annotator`` at ``frame``, optionally in review mode."""
+    os.environ["QT_QPA_PLATFORM"] = "offscreen"
+    from PySide6.QtCore import QEventLoop, QTimer
+    from PySide6.QtWidgets import QApplication
+
+    from usdemo.gui.main_window import MainWindow
+    from usdemo.study import Study
+
+    app = QApplication.instance() or QApplication(["usdemo"])
+    study = Study.open(study_dir, create=False)
+    window = MainWindow(study, None, autostart=False)
+    window.show_tab("annotate")
+    window.resize(1280, 800)
+    window.show()
+    tab = window.annotate
+
+    def settle(condition, limit_s=20.0) -> None:
+        t_end = time.monotonic() + limit_s
+        while not condition() and time.monotonic() < t_end:
+            loop = QEventLoop()
+            QTimer.singleShot(50, loop.quit)
+            loop.exec()
+
+    if not tab.open_recording(sorted(study.recordings())[0]) or not tab.set_annotator(annotator):
+        raise SystemExit("screenshots: the Annotate tab did not open the recording")
+    tab.session.go_to(frame)
+    if review and not tab.set_review_mode(True):
+        raise SystemExit("screenshots: review mode did not open")
+    settle(lambda: tab.displayed == tab._wanted == frame)
+    settle(lambda: False, 1.0)  # let the plots and timeline paint
+    ok = window.grab().save(out)
+    window.acquire.session.shutdown()
+    window.close()
+    app.quit()
+    return 0 if ok else 1
+
+
+def _label_as(recording: Path, study: Path, name: str, runs) -> None:
+    """What an annotator's key presses leave in the label store, for the labelling picture."""
+    from usdemo.annotate import LabelStore, RecordingRef
+
+    ref = RecordingRef.from_recording(recording)
+    with LabelStore.for_study(study).open(ref, name) as labels:
+        labels.set_runs(runs, source="keys")
+
+
 SHOTS = [
     # (file, tab, study key, seconds of live view, the step of docs/user-guide.md it shows)
     ("guide-record.png", "acquire", "clinic", 3.0, "sonographer: the Acquire tab with the rig live"),
-    ("guide-annotate.png", "annotate", "clinic", 2.0, "annotator: labelling a recording in the Annotate tab"),
     ("guide-import.png", "annotate", "research", 2.0, "researcher: an imported recording opened in the Annotate tab"),
+]
+# (file, annotator, frame, review mode, what it shows): the Annotate tab driven as a user would
+ANNOTATE_SHOTS = [
+    ("guide-label.png", "dana", 130, False, "annotator: labelling with the keys (good 1, unacceptable 0)"),
+    ("guide-review.png", "dana", 130, True, "annotator: review mode, everyone's labels and the disagreements"),
 ]
 
 
 def main() -> int:
+    if len(sys.argv) == 7 and sys.argv[1] == "--annotate-shot":
+        study, out, annotator, frame, mode = sys.argv[2:]
+        return annotate_shot(study, out, annotator, int(frame), mode == "review")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "img", help="folder for the PNGs (default docs/img)")
     parser.add_argument("--keep-study", type=Path, help="build the studies here and keep them (default: a temporary folder)")
@@ -99,6 +153,22 @@ def main() -> int:
         _usdemo(["gui", "--screenshot", str(target), "--tab", tab, "--study", str(studies[key]), "--wait", str(wait), *rig], log)
         written.append({"file": name, "tab": tab, "study": key, "shows": what})
         print(f"{name:<22} {tab:<9} {what}")
+    first = sorted((studies["clinic"] / "recordings").glob("*.h5"))[0]
+    _label_as(first, studies["clinic"], "dana", [(40, 120, 1), (120, 150, 0), (150, 200, 1)])
+    log.append({"command": f"labels by 'dana' on {first.name}: frames 40-119 good, 120-149 unacceptable, 150-199 good"})
+    for name, annotator, frame, review, what in ANNOTATE_SHOTS:
+        target = args.out / name
+        if target.exists():
+            target.unlink()
+        cmd = [sys.executable, __file__, "--annotate-shot", str(studies["clinic"]), str(target), annotator, str(frame),
+               "review" if review else "label"]
+        done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        log.append({"command": f"annotate tab: {annotator} at frame {frame}{', review mode' if review else ''}",
+                    "exit": done.returncode})
+        if done.returncode != 0 or not target.exists():
+            raise SystemExit(f"screenshots: {name} failed: {done.stderr.strip()[-400:]}")
+        written.append({"file": name, "tab": "annotate", "study": "clinic", "shows": what})
+        print(f"{name:<22} {'annotate':<9} {what}")
     manifest = {
         "commit": _commit(),
         "made_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
