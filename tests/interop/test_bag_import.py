@@ -175,3 +175,19 @@ def test_unknown_encoding_and_zero_orientation_are_named():
         rm.image_to_rgb(msg, "/img")
     with pytest.raises(InteropError, match="all-zero orientation"):
         rm.imu_orientation(imu_msg(T1, True, BASE_NS, 0, [0, 0, 0, 0]), "/imu", 4)
+
+
+def test_a_stopped_import_leaves_nothing(ros1_bag, tmp_path):
+    from usdemo.jobs import StopFlag
+
+    stop = StopFlag()
+    out = tmp_path / "scan.h5"
+    job = import_bag(ros1_bag, out, video_topic="/us/image", imu_topic="/imu", ft_topic="/ft", subject="S03", stop=stop)
+    records = []
+    for record in job:
+        records.append(record)
+        if record.kind == "prepare":
+            continue
+        stop.set("user pressed stop")
+    assert records[-1].kind == "stopped" and "was not written" in records[-1].message
+    assert not out.exists() and not [p for p in tmp_path.iterdir()]

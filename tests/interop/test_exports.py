@@ -16,7 +16,7 @@ def _rows(path):
 
 
 def test_csv_has_time_pose_force_and_labels_per_frame(streams, tmp_path):
-    from conftest import write_recording
+    from interop_data import write_recording
 
     from usdemo.annotate import LabelStore, RecordingRef, merge_and_save, open_labels
 

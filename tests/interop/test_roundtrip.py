@@ -96,3 +96,9 @@ def test_video_only_recording_exports_without_pose_fields(video_only, tmp_path):
     run_to_end(export_plus(video_only, out))
     seq = read_sequence(out)
     assert "ProbeToReferenceTransform" not in seq.frame_fields[0] and "Timestamp" in seq.frame_fields[0]
+
+
+def test_a_stopped_export_leaves_nothing(recording, tmp_path):
+    records = list(export_mcap(recording, tmp_path / "scan.mcap", stop=lambda: True))
+    assert records[-1].kind == "stopped"
+    assert not list(tmp_path.iterdir())
