@@ -144,12 +144,12 @@ RED = np.zeros((4, 6, 3), np.uint8)
 RED[..., 0] = 200
 
 
-def _bayer_rggb(rgb):
+def _bayer(pattern: str, rgb):
+    """The mosaic a camera with colour filters ``pattern`` (e.g. "rggb", row-major 2x2) records."""
     mosaic = np.zeros(rgb.shape[:2], np.uint8)
-    mosaic[0::2, 0::2] = rgb[0::2, 0::2, 0]
-    mosaic[0::2, 1::2] = rgb[0::2, 1::2, 1]
-    mosaic[1::2, 0::2] = rgb[1::2, 0::2, 1]
-    mosaic[1::2, 1::2] = rgb[1::2, 1::2, 2]
+    for k, colour in enumerate(pattern):
+        dy, dx = divmod(k, 2)
+        mosaic[dy::2, dx::2] = rgb[dy::2, dx::2, "rgb".index(colour)]
     return mosaic
 
 
@@ -159,7 +159,7 @@ def _bayer_rggb(rgb):
     ("mono8", _rgb(1, 4, 6)[:, :, 0], np.repeat(_rgb(1, 4, 6)[:, :, :1], 3, axis=2), {}),
     ("mono16", (_rgb(1, 4, 6)[:, :, 0].astype("<u2") * 256), np.repeat(_rgb(1, 4, 6)[:, :, :1], 3, axis=2), {"scale16": 1 / 256}),
     ("16UC1", (_rgb(1, 4, 6)[:, :, 0].astype(np.uint16) * 256).astype(">u2"), np.repeat(_rgb(1, 4, 6)[:, :, :1], 3, axis=2), {"scale16": 1 / 256, "bigendian": True}),
-    ("bayer_rggb8", _bayer_rggb(RED), RED, {}),
+    *[(f"bayer_{p}8", _bayer(p, RED), RED, {}) for p in ("rggb", "bggr", "gbrg", "grbg")],
 ])
 def test_image_encodings(encoding, pixels, want, kw):
     scale16 = kw.pop("scale16", 1.0)

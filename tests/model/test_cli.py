@@ -11,6 +11,7 @@ import cv2
 import pytest
 
 from usdemo.cli import _resolve
+from usdemo.commands.interop import add_parsers as add_export_parsers
 from usdemo.commands.model import add_parsers
 from usdemo.errors import ConfigError
 
@@ -19,7 +20,9 @@ TINY = ["--backbone", "small", "--image-size", "32", "--batch-size", "16"]
 
 def usdemo(*argv) -> int:
     parser = argparse.ArgumentParser(prog="usdemo")
-    add_parsers(parser.add_subparsers(dest="command"))
+    sub = parser.add_subparsers(dest="command")
+    add_parsers(sub)
+    add_export_parsers(sub)  # `export onnx` lives with the export family
     args = parser.parse_args([str(a) for a in argv])
     return _resolve(args.handler)(args)
 
@@ -70,7 +73,7 @@ def test_export_checks_against_onnxruntime(study, tmp_path, capsys):
     usdemo("train", study, "--out", run, "--epochs", "1", "--warm-start-epochs", "0", "--image-size", "64",
            "--backbone", "small", "--batch-size", "16")
     capsys.readouterr()
-    assert usdemo("export", run / "best.pt", tmp_path / "model.onnx") == 0
+    assert usdemo("export", "onnx", run / "best.pt", tmp_path / "model.onnx") == 0
     assert "onnxruntime matches PyTorch" in capsys.readouterr().out
     from usdemo.model.export import export_onnx
 

@@ -5,6 +5,11 @@ Imports write through :class:`usdemo.recording.RecordingWriter` (recording forma
 never overwriting); long imports and exports are jobs (:mod:`usdemo.jobs`).
 """
 
-from usdemo.interop.ros_messages import InteropError
+from usdemo.errors import UsdemoError
+
+
+class InteropError(UsdemoError):
+    """A file of another tool cannot be read or written as asked."""
+
 
 __all__ = ["InteropError"]

@@ -66,7 +66,11 @@ def export_csv(recording, out_dir, *, study=None, stop=None) -> Job[Path]:
         events = rec.events
         t0 = rec.t0_utc_ns
     tmp = out_dir.with_name(f".{out_dir.name}.part")
-    tmp.mkdir(parents=True, exist_ok=False)
+    if tmp.exists():
+        raise InteropError(f"{tmp}: left by an interrupted export; delete it and export again")
+    if not out_dir.parent.is_dir():
+        raise InteropError(f"{out_dir}: folder {out_dir.parent} does not exist; create it first")
+    tmp.mkdir()
     try:
         header = ["frame", "t_s", "utc", *POSE, *FORCE, "pose_valid", "force_valid", "merged"] + [f"label_{n}" for n in names]
         n = len(t_ns)

@@ -12,12 +12,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from usdemo.errors import UsdemoError
+from usdemo.interop import InteropError
 
-
-class InteropError(UsdemoError):
-    """A file of another tool cannot be read or written as asked."""
-
+__all__ = ["InteropError", "compressed_to_rgb", "image_to_rgb", "imu_orientation", "wrench_values"]
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 IMU_TYPES = ("sensor_msgs/msg/Imu",)
