@@ -140,6 +140,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "img", help="folder for the PNGs (default docs/img)")
     parser.add_argument("--keep-study", type=Path, help="build the studies here and keep them (default: a temporary folder)")
     args = parser.parse_args()
+    commit = _commit()  # before the pictures are rewritten (they are tracked files)
     args.out.mkdir(parents=True, exist_ok=True)
     log: list = []
     work = args.keep_study or Path(tempfile.mkdtemp(prefix="usdemo-shots-"))
@@ -170,7 +171,7 @@ def main() -> int:
         written.append({"file": name, "tab": "annotate", "study": "clinic", "shows": what})
         print(f"{name:<22} {'annotate':<9} {what}")
     manifest = {
-        "commit": _commit(),
+        "commit": commit,
         "made_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "python": sys.version.split()[0],
         "screenshots": written,
