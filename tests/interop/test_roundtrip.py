@@ -55,7 +55,8 @@ def test_mcap_carries_labels_and_metadata(labelled, tmp_path):
     assert json.loads(text) == {"frame": 4, "merged": None, "annotators": {"ann": 1}}
 
 
-@pytest.mark.parametrize("name, kw", [("scan.igs.mha", {}), ("scan.igs.nrrd", {"compress": True})])
+@pytest.mark.parametrize("name, kw", [("scan.igs.mha", {}), ("scan.igs.nrrd", {"compress": True}),
+                                      ("packed.igs.mha", {"compress": True})])
 def test_plus_round_trip_gives_the_same_poses_and_times(recording, tmp_path, name, kw):
     out = tmp_path / name
     run_to_end(export_plus(recording, out, **kw))
@@ -71,7 +72,11 @@ def test_plus_round_trip_gives_the_same_poses_and_times(recording, tmp_path, nam
         wrench = np.array([[float(v) for v in f["ProbeWrench"].split()] for f in seq.frame_fields])
         assert np.allclose(wrench[fs.force_valid], fs.wrench[fs.force_valid], rtol=1e-8)
         assert np.array_equal(seq.frames, rec.frames(range(rec.n_frames)))
-    if name.endswith(".mha"):
+    if name == "packed.igs.mha":
+        raw = out.read_bytes()
+        body = len(raw) - raw.index(b"ElementDataFile = LOCAL\n") - len(b"ElementDataFile = LOCAL\n")
+        assert seq.header["CompressedData"] == "True" and int(seq.header["CompressedDataSize"]) == body
+    elif name.endswith(".mha"):
         lines = out.read_bytes().split(b"ElementDataFile = LOCAL\n")[0].decode().splitlines()
         assert lines[:2] == ["ObjectType = Image", "NDims = 3"]
         assert "DimSize = 32 24 30" in lines and "UltrasoundImageOrientation = MF" in lines

@@ -74,7 +74,7 @@ def add_parsers(sub) -> None:
     s.add_argument("recording", metavar="REC.h5")
     s.add_argument("out", metavar="OUT.igs.mha", help="ends in .mha (MetaImage) or .nrrd (NRRD); never overwritten")
     s.add_argument("--gray", action="store_true", help="write 8-bit grayscale (BRIGHTNESS) instead of RGB")
-    s.add_argument("--compress", action="store_true", help=".igs.nrrd only: gzip the frames")
+    s.add_argument("--compress", action="store_true", help="compress the frames (zlib for .igs.mha, gzip encoding for .igs.nrrd), as PLUS does")
     s.set_defaults(handler="usdemo.commands.interop:export_plus")
 
     m = fmts.add_parser("mcap", help="MCAP with ROS 2 messages, for Foxglove and ROS 2",

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import dataclasses
 import gzip
+import shutil
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -90,17 +92,24 @@ def _frame_fields(rec, gray: bool) -> tuple[list[list[tuple[str, str]]], dict[st
     return rows, extra
 
 
+def _pixels(frames: np.ndarray, gray: bool) -> bytes:
+    return np.ascontiguousarray(_luma(frames) if gray else frames).tobytes()
+
+
 def _luma(frames: np.ndarray) -> np.ndarray:
     return np.rint(frames.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).astype(np.uint8)[..., None]
 
 
-def _header(fmt: str, n: int, h: int, w: int, channels: int, extra: dict, fields, compress: bool) -> bytes:
+def _header(fmt: str, n: int, h: int, w: int, channels: int, extra: dict, fields, compress: bool,
+            compressed_size: int = 0) -> bytes:
     sx, sy = extra.pop("_spacing").split()
     kind = "RGB_COLOR" if channels == 3 else "BRIGHTNESS"
     lines = []
     if fmt == "mha":
         lines += ["ObjectType = Image", "NDims = 3", "AnatomicalOrientation = RAI", "BinaryData = True",
-                  "BinaryDataByteOrderMSB = False", "CenterOfRotation = 0 0 0", "CompressedData = False",
+                  "BinaryDataByteOrderMSB = False", "CenterOfRotation = 0 0 0",
+                  f"CompressedData = {'True' if compress else 'False'}",
+                  *([f"CompressedDataSize = {compressed_size}"] if compress else []),
                   f"DimSize = {w} {h} {n}", f"ElementNumberOfChannels = {channels}", f"ElementSpacing = {sx} {sy} 1",
                   "ElementType = MET_UCHAR", "Offset = 0 0 0", "TransformMatrix = 1 0 0 0 1 0 0 0 1",
                   "UltrasoundImageOrientation = MF", f"UltrasoundImageType = {kind}"]
@@ -128,8 +137,6 @@ def export_plus(recording, out, *, gray: bool = False, compress: bool = False, s
     from usdemo.recording import Recording
 
     fmt = format_of(out)
-    if compress and fmt != "nrrd":
-        raise InteropError(f"{out}: --compress is for .igs.nrrd files (gzip encoding); MetaImage files are written raw")
     with Recording.open(recording) as rec:
         n = rec.n_frames
         if n == 0:
@@ -139,16 +146,35 @@ def export_plus(recording, out, *, gray: bool = False, compress: bool = False, s
         channels = 1 if gray else 3
         yield Progress("prepare", stage="header", message=f"{n} frames {w}x{h}")
         try:
-            with new_file(out) as tmp, open(tmp, "wb") as raw:
-                raw.write(_header(fmt, n, h, w, channels, extra, fields, compress))
-                body = gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=1) if compress else raw
-                for start, block in frame_blocks(rec, n):
-                    body.write(np.ascontiguousarray(_luma(block) if gray else block).tobytes())
-                    yield Progress("step", stage="frames", step=start + len(block), steps=n)
-                    if should_stop(stop):
-                        raise _Stopped()
-                if compress:
-                    body.close()
+            with new_file(out) as tmp:
+                if fmt == "mha" and compress:
+                    # MetaImage states the compressed size before the data: deflate to a side file first.
+                    side = tmp.with_name(tmp.name + ".z")
+                    try:
+                        packer = zlib.compressobj(1)
+                        with open(side, "wb") as body:
+                            for start, block in frame_blocks(rec, n):
+                                body.write(packer.compress(_pixels(block, gray)))
+                                yield Progress("step", stage="frames", step=start + len(block), steps=n)
+                                if should_stop(stop):
+                                    raise _Stopped()
+                            body.write(packer.flush())
+                        with open(tmp, "wb") as raw, open(side, "rb") as body:
+                            raw.write(_header(fmt, n, h, w, channels, extra, fields, True, side.stat().st_size))
+                            shutil.copyfileobj(body, raw, 16 << 20)
+                    finally:
+                        side.unlink(missing_ok=True)
+                else:
+                    with open(tmp, "wb") as raw:
+                        raw.write(_header(fmt, n, h, w, channels, extra, fields, compress))
+                        body = gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=1) if compress else raw
+                        for start, block in frame_blocks(rec, n):
+                            body.write(_pixels(block, gray))
+                            yield Progress("step", stage="frames", step=start + len(block), steps=n)
+                            if should_stop(stop):
+                                raise _Stopped()
+                        if compress:
+                            body.close()
         except _Stopped:
             yield Progress("stopped", message=f"export stopped; {out} was not written")
             return None
@@ -162,7 +188,7 @@ class _Stopped(Exception):
 
 
 def read_sequence(path) -> SequenceFile:
-    """Parse a PLUS sequence file (as written above, or by PLUS itself when uncompressed)."""
+    """Parse a PLUS sequence file (as written above, or by PLUS itself), raw or compressed."""
     path = Path(path)
     fmt = format_of(path)
     data = path.read_bytes()
@@ -193,7 +219,7 @@ def read_sequence(path) -> SequenceFile:
     if fmt == "mha":
         w, h, n = (int(v) for v in header["DimSize"].split())
         channels = int(header.get("ElementNumberOfChannels", 1))
-        body = data[pos:]
+        body = zlib.decompress(data[pos:]) if header.get("CompressedData", "False").lower() == "true" else data[pos:]
     else:
         sizes = [int(v) for v in header["sizes"].split()]
         channels, (w, h, n) = (sizes[0], sizes[1:]) if len(sizes) == 4 else (1, sizes)
