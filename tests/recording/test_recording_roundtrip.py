@@ -50,7 +50,7 @@ def test_events_counters_and_sim_truth(full_file, data):
         assert c["imu"]["received"] == 205 and c["imu"]["dropped"] == 5 and c["imu"]["crc_errors"] == 2
         assert c["imu"]["written"] == len(data["imu"]["t_ns"]) and c["ft"]["duplicates"] == 3
         truth = rec.sim_truth()
-        assert truth["attrs"] == {"subject": {"depth_mm": 80.0, "id": 3}, "seed": 5}
+        assert truth["attrs"] == {"subject": {"depth_mm": 80.0, "id": 3}, "seed": 5, "truth_streams": ["video", "imu", "ft"]}
         for name in ("video", "imu", "ft"):
             np.testing.assert_array_equal(truth[name]["true_t_ns"], data[name]["t_ns"] - 50_000)
         n = rec.n_frames

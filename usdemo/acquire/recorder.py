@@ -452,6 +452,7 @@ class Recorder:
             self._writer = RecordingWriter(
                 self.path, subject=self.meta["subject"], operator=self.meta["operator"], notes=self.meta["notes"],
                 frame_shape=frame_shape, streams=streams, sim=bool(acq.truth), compression=self.compression,
+                truth_streams=[n for n in acq.truth if n in streams],  # a mixed rig: truth for the twins' streams only
                 swmr=True, flush_interval_s=self.flush_interval_s, t0_monotonic_ns=self._t0_ns,
                 t0_utc_ns=time.time_ns(), extra_attrs=attrs,
             )  # fmt: skip

@@ -81,6 +81,7 @@ class RecordingWriter:
         frame_shape: tuple[int, int] | None,
         streams: dict[str, dict] | None = None,
         sim: bool | dict[str, tuple[str, tuple[int, ...]]] = False,
+        truth_streams=None,
         compression: str = "default",
         swmr: bool = False,
         flush_interval_s: float = 0.5,
@@ -113,6 +114,15 @@ class RecordingWriter:
             raise ValueError(f"extra_attrs may not set the format's own attributes {sorted(clash)}")
         self.frame_truth = {} if not sim else dict(SIM_FRAME_TRUTH) | (sim if isinstance(sim, dict) else {})
         self.sim = bool(sim)
+        # A rig may mix real drivers with simulated twins: only the twins' streams have the
+        # phantom's truth (/sim/<stream>/true_t_ns); /sim's truth_streams attribute names them.
+        names = list(self.specs) if truth_streams is None else list(truth_streams)
+        unknown = sorted(set(names) - set(self.specs))
+        if unknown:
+            raise ValueError(f"truth_streams {unknown} are not streams of this recording ({sorted(self.specs)})")
+        self.truth_streams: tuple[str, ...] = tuple(n for n in self.specs if n in names) if self.sim else ()
+        if self.sim and "video" not in self.truth_streams:
+            self.frame_truth = {}
         self.swmr = bool(swmr)
         self.flush_interval_s = float(flush_interval_s)
         self.max_buffer_bytes = int(max_buffer_bytes)
@@ -195,9 +205,11 @@ class RecordingWriter:
                 self._create(f"{name}/seq", np.int64, (), rows)
             c = g.create_dataset("counters", data=self._counters[name])
             c.attrs["names"] = list(spec.counters)
-            if self.sim:
+            if name in self.truth_streams:
                 self._create(f"sim/{name}/true_t_ns", np.int64, (), rows)
-        if self.sim and "video" in self.specs:
+        if self.sim:
+            f.require_group("sim").attrs["truth_streams"] = json.dumps(list(self.truth_streams))
+        if self.sim and "video" in self.truth_streams:
             for truth, (dtype, shape) in self.frame_truth.items():
                 self._create(f"sim/video/{truth}", np.dtype(dtype), tuple(shape), 64)
         self._create("events", EVENT_DTYPE, (), 64)
@@ -312,7 +324,7 @@ class RecordingWriter:
         """Append k samples: ``data`` (k, *shape) or one sample (*shape); times (k,).
 
         ``recv_ns``, ``device_t``, ``seq`` are given exactly when the stream was created
-        with them; ``true_t_ns`` exactly when the file is simulated (sim=True).
+        with them; ``true_t_ns`` exactly when the stream has truth (sim=True, in truth_streams).
         """
         self._ready()
         spec = self.specs.get(stream)
@@ -337,13 +349,14 @@ class RecordingWriter:
                 raise ValueError(f"{stream}: {name} is {'required' if wanted else 'not declared'} ({flag}={wanted})")
             if wanted:
                 columns[name] = self._column(stream, name, value, k, dtype)
-        if (true_t_ns is not None) != self.sim:
-            raise ValueError(f"{stream}: true_t_ns {'is required in a simulated recording' if self.sim else 'only goes in sim=True files'}")
+        has_truth = stream in self.truth_streams
+        if (true_t_ns is not None) != has_truth:
+            raise ValueError(f"{stream}: true_t_ns {'is required in a simulated recording' if has_truth else 'only goes in sim=True files' if not self.sim else 'is not declared (not in truth_streams)'}")
         if k == 0:
             return
         for name, column in columns.items():
             self._queue(f"{stream}/{name}", column)
-        if self.sim:
+        if has_truth:
             self._queue(f"sim/{stream}/true_t_ns", self._column(stream, "true_t_ns", true_t_ns, k, np.int64))
         self.appended[stream] += k
         self._last_t_ns = max(self._last_t_ns, int(columns["t_ns"].max()))

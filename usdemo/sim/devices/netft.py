@@ -187,7 +187,8 @@ class NetFTTwin:
         return (
             '<?xml version="1.0" encoding="utf-8"?>\n<netft>'
             "<prodname>usdemo Net F/T twin</prodname><setserial>TWIN-0001</setserial>"
-            f"<cfgcpf>{self.counts_per_force:g}</cfgcpf><cfgcpt>{self.counts_per_torque:g}</cfgcpt>"
+            # counts per unit are whole numbers on a real box (clients parse them with int()/atoi())
+            f"<cfgcpf>{round(self.counts_per_force)}</cfgcpf><cfgcpt>{round(self.counts_per_torque)}</cfgcpt>"
             f"<scfgfu>{self.force_unit}</scfgfu><scfgtu>{self.torque_unit}</scfgtu>"
             f"<comrdtrate>{self.rate_hz}</comrdtrate><runrate>{self.internal_rate_hz}</runrate>"
             f"<comrdtbsiz>{self.records_per_datagram}</comrdtbsiz></netft>\n"
