@@ -60,6 +60,6 @@ def test_run_in_terminal_closes_job_on_interrupt():
         finally:
             closed.append(True)
 
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt, match="^$"):
         run_in_terminal(job(), stream=io.StringIO())
     assert closed == [True]

@@ -86,7 +86,7 @@ def test_unwrapper_without_wrap_passes_values_through_and_rejects_a_bad_modulus(
     assert unwrap(2**61 + 1) == 2**61 + 1  # integers stay exact
     assert unwrap.batch(np.array([1, 2])).dtype == np.int64
     assert unwrap.batch(np.array([1.5])).dtype == np.float64
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="device clock wrap 1 is invalid"):
         Unwrapper(1)
     valid = Unwrapper(256).valid(np.array([0.0, 255.0, 256.0, -1.0, 3.5, np.nan]))
     assert valid.tolist() == [True, True, False, False, False, False]
@@ -399,10 +399,10 @@ def test_mapper_for_rejects_unknown_or_incomplete_clocks(clock, hz):
 @pytest.mark.parametrize("kwargs", [dict(hz=0), dict(hz=float("nan")), dict(hz="fast"), dict(hz=1e6, wrap=1),
                                     dict(hz=1e6, window_s=0), dict(hz=1e6, warmup_s=-1), dict(hz=1e6, track_n=True)])
 def test_invalid_settings_raise_config_errors(kwargs):
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"(is invalid|is not a number): give"):
         ClockMapper(**kwargs)
 
 
 def test_mismatched_batch_lengths_are_a_programming_error():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be 1-D arrays of one length"):
         ClockMapper(1e6).map_batch(np.zeros(3), np.zeros(2, dtype=np.int64))

@@ -192,7 +192,7 @@ def test_no_server_is_a_device_error():
 
 
 def test_bad_arguments():
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="port 70000 is out of range"):
         IgtlSource(port=70000)
     box = {}
 

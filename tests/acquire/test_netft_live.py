@@ -389,7 +389,7 @@ def test_twin_serves_netftapi2_and_nothing_else():
             cal = parse_netftapi2(response.read())
         assert (cal.counts_per_force, cal.counts_per_torque) == (2_000_000, 3_500_000)
         assert (cal.rate_hz, cal.internal_rate_hz, cal.buffer_size) == (1000, 7000, 10)
-        with pytest.raises(urllib.error.HTTPError):
+        with pytest.raises(urllib.error.HTTPError, match="404"):
             urllib.request.urlopen(twin.url.replace("netftapi2.xml", "other.xml"), timeout=5)
 
 
@@ -438,9 +438,9 @@ def test_unreachable_box_fails_http_too():
 
 
 def test_bad_driver_settings_are_config_errors():
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="mode must be .realtime. or .buffered."):
         NetFT("127.0.0.1", mode="fast")
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="restart_after_s must be positive"):
         NetFT("127.0.0.1", restart_after_s=0)
     dev = NetFT("127.0.0.1")
     for call in (dev.start, dev.read, dev.bias):

@@ -36,9 +36,9 @@ def test_request_bytes_match_the_ati_layout():
     assert pack_request(0x0002) == b"\x12\x34\x00\x02\x00\x00\x00\x00"
     assert pack_request(0x0042, 7) == b"\x12\x34\x00\x42\x00\x00\x00\x07"
     assert unpack_request(pack_request(CMD_START_BUFFERED, 40)) == (CMD_START_BUFFERED, 40)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="header must be 0x1234"):
         unpack_request(b"\x12\x35\x00\x02\x00\x00\x00\x00")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be 8 bytes"):
         unpack_request(b"\x12\x34\x00\x02")
 
 
@@ -59,7 +59,7 @@ def test_records_round_trip_through_the_struct_layout(n):
 
 @pytest.mark.parametrize("size", [0, 1, 35, 37, 36 * 2 + 1, 36 * 41])
 def test_malformed_datagrams_are_rejected(size):
-    with pytest.raises(MalformedDatagram):
+    with pytest.raises(MalformedDatagram, match=r"^RDT datagram (of \d+ bytes is not a whole number|holds 41 records)"):
         parse_datagram(bytes(size))
 
 
@@ -317,5 +317,5 @@ def test_probe_frame_from_config_forms_agree():
     ],
 )
 def test_bad_probe_frames_are_config_errors(config):
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"^Net F/T sensor.to.probe"):
         ProbeFrame.from_config(config)

@@ -198,7 +198,7 @@ def test_roi_pending_is_reported():
 
 @pytest.mark.parametrize("bad", [(0, 0, 0, 5), (-1, 0, 5, 5), (1, 2, 3), ("a", 0, 1, 1)])
 def test_roi_invalid_values(bad):
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"^ROI .* (is invalid|is not four integers)"):
         RoiControl(bad)
 
 
@@ -328,7 +328,7 @@ def test_roi_changes_live_then_holds_during_recording():
     time.sleep(0.02)
     dev.read(0.0)
     assert {s.data.shape for s in _collect(dev, 5)} == {(48, 64, 3)}
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="does not fit in the 64x48 frame"):
         dev.set_roi((0, 0, 100, 10))
     dev.close()
 
@@ -353,7 +353,7 @@ def test_bad_sources_and_backends(tmp_path):
         UvcCapture(0, backend="gstreamer")
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"not a video" * 100)
-    with pytest.raises(DeviceError):
+    with pytest.raises(DeviceError, match="FFmpeg cannot read this file"):
         UvcCapture(str(junk)).open()
 
 

@@ -123,9 +123,9 @@ def test_restart_continues_on_the_grid():
 
 def test_bad_settings():
     scan = SimulatedScan(StandInDemo())
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="rate 0 fps must be positive"):
         SimVideoSource(scan, StandInPhantom(), fps=0)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"stamp jitter .* must lie in"):
         SimVideoSource(scan, StandInPhantom(), fps=60, stamp_jitter_ms=10.0)
     with pytest.raises(ConfigError, match="does not fit"):
         SimVideoSource(scan, StandInPhantom(), size=SIZE, roi=(0, 0, 200, 10)).open()

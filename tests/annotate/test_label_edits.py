@@ -64,7 +64,7 @@ def test_batch_is_one_action(store, ref):
 @pytest.mark.parametrize("start,stop,value", [(-1, 3, 1), (5, 5, 1), (190, 201, 0), (0, 3, 2), (0, 3, -1)])
 def test_bad_ranges_are_refused(store, ref, start, stop, value):
     with store.open(ref, "alice") as labels:
-        with pytest.raises(LabelError):
+        with pytest.raises(LabelError, match=r"(is not 1 \(good\) or 0|not a non-empty range inside the recording)"):
             labels.set_range(start, stop, value)
         assert len(labels.ops) == 0
 

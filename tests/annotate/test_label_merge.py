@@ -51,7 +51,7 @@ def test_vote_rules_are_configurable():
 
 @pytest.mark.parametrize("kwargs", [{"min_votes": 0}, {"missing": "maybe"}, {"min_votes": 1.5}])
 def test_bad_rules(kwargs):
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"^--(min-votes|missing) must be"):
         VoteRule(**kwargs)
 
 
@@ -119,9 +119,9 @@ def test_dawid_skene_confidence_and_edge_cases():
     assert np.all(np.maximum(sure.p_good, 1 - sure.p_good)[sure.labels >= 0] >= 0.95)
     empty = dawid_skene(np.full((4, 3), -1, np.int8))
     assert np.allclose(empty.p_good, 0.5)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="--method must be one of"):
         merge(matrix, NAMES, method="mean")
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="--min-confidence must be in"):
         merge(matrix, NAMES, min_confidence=0.3)
 
 

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 
 import numpy as np
@@ -113,7 +114,7 @@ def test_bad_csv_is_refused_whole_with_file_and_line(recording, usdemo_cli, usde
 def test_bad_csv_rows(tmp_path, text, message):
     bad = tmp_path / "bad.csv"
     bad.write_text(text)
-    with pytest.raises(LabelError) as info:
+    with pytest.raises(LabelError, match=re.escape(message)) as info:
         read_label_csv(bad, 240)
     assert f"{bad}{message}" in str(info.value) and "\n" not in str(info.value)
 

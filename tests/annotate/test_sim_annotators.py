@@ -41,9 +41,9 @@ def test_coverage_and_determinism():
 
 
 def test_bad_profiles():
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="sensitivity must be in"):
         AnnotatorProfile("x", sensitivity=1.5)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="--annotators must be >= 1"):
         profiles_for(0)
     names = [p.name for p in profiles_for(5, seed=3)]
     assert names[:3] == [p.name for p in DEFAULT_PROFILES] and len(set(names)) == 5

@@ -36,7 +36,7 @@ def test_loso_and_group_kfold_never_share_a_subject():
     for split in folds + subject_kfold(SUBJECTS, 3):
         _no_leak(split)
     assert sorted(np.concatenate([f.val for f in subject_kfold(SUBJECTS, 3)]).tolist()) == list(range(len(SUBJECTS)))
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"needs 2 <= k <= number of subjects"):
         subject_kfold(SUBJECTS, 6)
 
 

@@ -110,7 +110,7 @@ def test_unsafe_or_foreign_checkpoints_are_refused(tmp_path):
     custom = tmp_path / "custom.pt"
     with custom.open("wb") as fh:
         pickle.dump({"format": FORMAT, "x": Payload()}, fh)
-    with pytest.raises(CheckpointError):
+    with pytest.raises(CheckpointError, match="arbitrary code"):
         load_checkpoint(custom)
     plain = tmp_path / "plain.pt"
     torch.save({"features.0.weight": torch.zeros(1)}, plain)

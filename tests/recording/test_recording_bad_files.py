@@ -1,3 +1,4 @@
+import re
 import shutil
 
 import h5py
@@ -9,7 +10,7 @@ from usdemo.recording import Recording
 
 
 def open_error(path) -> str:
-    with pytest.raises(RecordingError) as info:
+    with pytest.raises(RecordingError, match="^" + re.escape(str(path))) as info:
         Recording.open(path)
     message = str(info.value)
     assert "\n" not in message and message.startswith(str(path)), message

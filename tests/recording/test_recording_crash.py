@@ -74,7 +74,7 @@ def check_intact(rec: Recording, at_least: dict) -> None:
 def test_swmr_file_is_readable_while_being_written(writer, tmp_path):
     path = tmp_path / "live.h5"
     first = writer.wait_flushes(2)
-    with pytest.raises(OSError):
+    with pytest.raises(OSError, match="already open for write"):
         h5py.File(path, "r")  # plain h5py refuses a file a SWMR writer holds: documented
     with h5py.File(path, "r", swmr=True) as f:
         assert f["ft/wrench"].shape[0] >= first["ft"]

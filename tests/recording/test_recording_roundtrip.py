@@ -167,7 +167,7 @@ def test_disk_full_stops_cleanly_and_leaves_a_valid_file(tmp_path, monkeypatch):
     w.append("ft", np.ones((5, 6)), np.arange(10, 15))
     with pytest.raises(DiskFullError, match="disk full"):
         w.flush()
-    with pytest.raises(DiskFullError):
+    with pytest.raises(DiskFullError, match=r"disk full \(5 MiB free"):
         w.append("ft", np.ones(6), 20)
     w.close()
     w.close()  # idempotent
@@ -193,7 +193,7 @@ def test_a_failing_disk_stops_the_writer_and_close_still_leaves_a_file(tmp_path,
     with pytest.raises(DiskFullError, match="disk full while writing") as info:
         w.flush()
     assert "\n" not in str(info.value)
-    with pytest.raises(DiskFullError):
+    with pytest.raises(DiskFullError, match="disk full while writing"):
         w.event(20, "marker")
     monkeypatch.undo()
     w.close()

@@ -113,5 +113,5 @@ def test_terms_multiply_to_the_total(subject):
     (np.array([1.0, 0, 0, 0]), np.full(6, np.nan), np.zeros(2)),
 ])
 def test_malformed_inputs_raise_value_error(subject, args):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^(quat_wxyz|wrench) must"):
         quality(subject, *args)

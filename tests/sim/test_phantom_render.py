@@ -151,11 +151,11 @@ def test_bad_size_is_a_config_error(phantom, size):
 
 
 def test_bad_pose_is_a_value_error(phantom):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="quat_wxyz must be finite and non-zero"):
         phantom.render([0, 0, 0, 0], _wrench(5.0))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="wrench must be 6 finite numbers"):
         phantom.render([1, 0, 0, 0], [0, 0, np.nan, 0, 0, 0])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="offset_mm must be 2 finite numbers"):
         phantom.render([1, 0, 0, 0], _wrench(5.0), offset_mm=(1.0, 2.0, 3.0))
 
 

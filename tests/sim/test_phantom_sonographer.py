@@ -103,9 +103,9 @@ def test_force_alone_makes_a_share_of_the_bad_frames():
 
 def test_time_outside_the_demonstration_is_refused(demo):
     for bad in (-0.01, 40.01, np.nan):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=r"time must lie in \[0, 40\] s"):
             demo.state_at(bad)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"times must lie in \[0, 40\] s"):
         demo.state_at(np.array([1.0, 41.0]))
 
 

@@ -51,7 +51,7 @@ def test_best_view_beam_aims_at_the_kidney_and_holds_its_long_axis():
 
 def test_subject_is_frozen_and_picklable():
     s = make_subject(2)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(dataclasses.FrozenInstanceError, match="cannot assign to field"):
         s.index = 5
     assert pickle.loads(pickle.dumps(s)) == s
     assert isinstance(s.best_rotation, Rotation)
