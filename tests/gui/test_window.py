@@ -55,7 +55,9 @@ def test_three_tabs_and_honest_placeholders(qtbot, study, monkeypatch):
     names = [window.tabs.tabText(i) for i in range(window.tabs.count())]
     assert names == ["Acquire", "Annotate", "Model"]
     assert isinstance(window.annotate, QLabel) and "not part of this version" in window.annotate.text()
-    assert isinstance(window.model, QLabel) and "has not landed" in window.model.text()
+    assert "issue" not in window.annotate.text().lower()  # the product speaks of the product only
+    # Only what holds for any Model tab: it exists, is named Model, and show_tab reaches it.
+    assert window.tabs.indexOf(window.model) == names.index("Model")
     window.show_tab("model")
     assert window.tabs.currentWidget() is window.model
     assert study.name in window.windowTitle()

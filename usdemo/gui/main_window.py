@@ -36,7 +36,7 @@ def make_annotate_tab(study: Study) -> QWidget:
         if exc.name != ANNOTATE_MODULE:
             raise  # the tab exists but something it needs is broken: that is a bug to see
         return _placeholder("Annotate: labelling frames good / bad is not part of this version yet.\n"
-                            "Its issue has not landed; recordings made here will be labelled there.")
+                            "Recordings made here can be labelled with `usdemo labels`.")  # product text only
     return module.AnnotateTab(study)
 
 
