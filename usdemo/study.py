@@ -48,9 +48,9 @@ class Study:
         if meta.exists():
             try:
                 info = json.loads(meta.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError) as exc:
+            except (OSError, ValueError) as exc:  # ValueError: bad JSON or bytes that are not UTF-8
                 raise ConfigError(f"{meta}: unreadable study file ({exc}); restore it or delete it to start afresh") from None
-            if info.get("format") != STUDY_FORMAT:
+            if not isinstance(info, dict) or info.get("format") != STUDY_FORMAT:
                 raise ConfigError(f"{meta}: not a usdemo study file")
         elif create:
             study.root.mkdir(parents=True, exist_ok=True)
@@ -111,9 +111,18 @@ def recent_studies() -> list[Path]:
     """Studies opened before, most recent first; ones that no longer exist are skipped."""
     try:
         items = json.loads(_recent_file().read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError):  # a damaged list is forgotten, never a reason not to start
         return []
-    return [Path(p) for p in items if isinstance(p, str) and (Path(p) / STUDY_FILE).exists()]
+    if not isinstance(items, list):
+        return []
+    return [Path(p) for p in items if isinstance(p, str) and _is_study(p)]
+
+
+def _is_study(path: str) -> bool:
+    try:
+        return (Path(path) / STUDY_FILE).exists()
+    except (OSError, ValueError):  # e.g. an embedded NUL in a hand-edited list
+        return False
 
 
 def remember_study(root: Path) -> None:

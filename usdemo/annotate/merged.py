@@ -157,7 +157,30 @@ def read_sidecar(store: LabelStore, session_id: str) -> dict:
         raise LabelError(f"{path} is unreadable ({exc}); run 'usdemo labels merge' again") from None
     if not isinstance(sidecar, dict) or sidecar.get("format") != SIDECAR_FORMAT:
         raise LabelError(f"{path} is not a usdemo merged-labels file; run 'usdemo labels merge' again")
+    problem = _sidecar_problem(sidecar)
+    if problem:
+        raise LabelError(f"{path} is damaged ({problem}); run 'usdemo labels merge' again")
     return sidecar
+
+
+def _sidecar_problem(sidecar: dict) -> str:
+    """What makes a sidecar with the right format tag unusable ('' when nothing)."""
+    csv_entry = sidecar.get("csv")
+    if not isinstance(sidecar.get("session_id"), str):
+        return "no session_id"
+    if not isinstance(sidecar.get("n_frames"), int) or isinstance(sidecar.get("n_frames"), bool) or sidecar["n_frames"] < 0:
+        return "n_frames is not a count"
+    if not isinstance(csv_entry, dict) or not all(isinstance(csv_entry.get(k), str) for k in ("file", "sha256")):
+        return "no csv file and checksum"
+    if Path(csv_entry["file"]).name != csv_entry["file"] or csv_entry["file"] in ("", ".", ".."):
+        return "its csv file must be a name in the same folder"
+    for key in ("annotators", "adjudicators"):
+        entries = sidecar.get(key, [])
+        if not isinstance(entries, list) or not all(
+            isinstance(d, dict) and isinstance(d.get("name"), str) and isinstance(d.get("sha256"), str) for d in entries
+        ):
+            return f"{key} is not a list of names with checksums"
+    return ""
 
 
 def load_merged_labels(
