@@ -31,6 +31,7 @@ class _StopOnSignal:
 
     def __init__(self):
         self.event = threading.Event()
+        self.signum = None  # the signal that stopped the recording, if one did
         self._old = {}
 
     def __enter__(self):
@@ -41,6 +42,7 @@ class _StopOnSignal:
     def _handle(self, signum, frame):
         if self.event.is_set():  # a second Ctrl-C: the user insists
             raise KeyboardInterrupt
+        self.signum = signum
         self.event.set()
 
     def __exit__(self, *exc):
@@ -62,7 +64,8 @@ def run(args) -> int:
             raise ConfigError("--subject PSEUDONYM is required with a real rig (a pseudonym, never the patient's name)")
         subject = f"SIM-{int(cfg.simulation.get('subject', 1)):02d}"
     tty = sys.stdout.isatty() and not args.quiet
-    with build_rig(cfg) as rig, _StopOnSignal() as stop:
+    stopper = _StopOnSignal()
+    with build_rig(cfg) as rig, stopper as stop:
         recorder = Recorder(out, rig.devices, subject=subject, operator=args.operator, notes=args.notes,
                             truth=rig.truth, lag_ms=cfg.lag_ms(), roi=rig.roi,
                             compression=args.compression)
@@ -78,7 +81,8 @@ def run(args) -> int:
     _print_summary(out, status)
     if status is not None and status.error:
         raise RecordingError(f"{out}: recording stopped early: {status.error}; the file keeps everything written before")
-    return 0
+    # Ctrl-C still closes the file properly, and exits 130 as an interrupted command does.
+    return 130 if stopper.signum == signal.SIGINT else 0
 
 
 def _print_summary(out: Path, status) -> None:
@@ -165,7 +169,9 @@ def calibrate_time(args) -> int:
         raise ConfigError(f"{args.rig}: rig file not found")
     est = calibrate_recording(args.file, max_lag_s=args.max_lag_ms / 1e3)
     if args.json:
-        print(json.dumps(dataclasses.asdict(est), indent=2))
+        # NaN (too short to say) is written as null: standard JSON has no NaN
+        fields = {k: (None if isinstance(v, float) and v != v else v) for k, v in dataclasses.asdict(est).items()}
+        print(json.dumps(fields, indent=2, allow_nan=False))
     else:
         print(est.summary())
     if args.write:

@@ -62,4 +62,5 @@ def run(args) -> int:
                      fps=args.rate or 30.0, size=tuple(args.size), stop=stop, faults=faults)
     except KeyboardInterrupt:
         stop.set()
+        return 130  # the twin shut down cleanly; 130 as an interrupted command exits
     return 0
