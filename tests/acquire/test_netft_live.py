@@ -4,6 +4,9 @@ Counters are checked against the twin's ledger (what it put on the wire, in orde
 loopback delivers datagrams in the order they were sent, so the driver has seen a
 prefix of the ledger, and set arithmetic on that prefix gives the exact expected
 counts. Waits poll a condition with a generous deadline; nothing asserts on speed.
+Where an exact count of resyncs or reconnects is asserted, the driver's silence timeout
+(restart_after_s) is long enough that only a thread stalled for most of a second, not a
+busy machine's usual scheduling delays, could start a spurious one.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ def truth(twin, samples):
     return twin.scan.demonstration.state_at(t).wrench
 
 
-def wait_for(condition, timeout=10.0, dev=None, into=None):
+def wait_for(condition, timeout=30.0, dev=None, into=None):
     """Poll (reading the device, if given) until condition() holds; False on timeout."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -230,7 +233,7 @@ def test_reader_that_falls_behind_is_reported_not_silent():
 
 
 def test_lost_start_is_resent():
-    with rig(twin_kw=dict(lose_commands=1), restart_after_s=0.1) as (twin, dev):
+    with rig(twin_kw=dict(lose_commands=1), restart_after_s=1.0) as (twin, dev):
         got = record(dev, 50)
         health = dev.health()
         assert health["resyncs"] >= 1 and health["reconnects"] == 0
@@ -278,7 +281,7 @@ def test_bias_zeroes_the_readings():
 
 
 def test_only_one_client_gets_the_stream():
-    with rig(restart_after_s=0.15) as (twin, dev):
+    with rig(restart_after_s=1.0) as (twin, dev):
         record(dev, 20)
         dev.start()
         assert wait_for(lambda: twin.client == dev.local_address, dev=dev)
@@ -288,7 +291,9 @@ def test_only_one_client_gets_the_stream():
         try:
             other.sendto(struct.pack(">HHI", 0x1234, 2, 0), (twin.host, twin.udp_port))
             other.recv(2048)
-            assert twin.client == other.getsockname()
+            # the box streamed to the other client (its ledger says so, whoever holds it now)
+            mine = other.getsockname()
+            assert wait_for(lambda: any(e.addr == mine and e.kind == "data" for e in twin.ledger))
             # The driver hears nothing, resends its start and takes the stream back.
             assert wait_for(lambda: twin.client == dev.local_address, dev=dev)
             assert dev.health()["resyncs"] >= 1
@@ -325,17 +330,21 @@ def test_saturated_counts_are_flagged():
 # ---- the box going away ----------------------------------------------------------------
 
 
+OUTAGE_AT_S, OUTAGE_S, SILENCE_S = 0.4, 1.5, 0.6  # the silence timeout well inside the outage
+
+
 def run_through_outage(mode):
-    faults = Faults(disconnect_at_s=0.4, reconnect_after_s=0.5)
-    with rig(faults, twin_kw=dict(disconnect_mode=mode), restart_after_s=0.15) as (twin, dev):
+    faults = Faults(disconnect_at_s=OUTAGE_AT_S, reconnect_after_s=OUTAGE_S)
+    with rig(faults, twin_kw=dict(disconnect_mode=mode), restart_after_s=SILENCE_S) as (twin, dev):
         dev.open()
         dev.start()
         got: list = []
         disconnected = []
-        back_ns = twin.scan.t0_ns + 900_000_000
+        down_ns = twin.scan.t0_ns + int(OUTAGE_AT_S * 1e9)
+        back_ns = down_ns + int(OUTAGE_S * 1e9)
 
         def seen_back():
-            if not dev.stats.connected and time.monotonic_ns() > twin.scan.t0_ns + 450_000_000:
+            if not dev.stats.connected and time.monotonic_ns() > down_ns + 50_000_000:
                 disconnected.append(dev.stats.last_error)
             return got and got[-1].recv_ns > back_ns + 200_000_000
 

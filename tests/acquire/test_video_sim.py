@@ -16,15 +16,46 @@ from usdemo.sim.devices.video import FrameRenderer, SimVideoSource, run_twin, wr
 SIZE = (160, 120)
 
 
-def _stream(src, seconds):
+def _stream(src, seconds, until=None, timeout_s=30.0):
+    """Frames for ``seconds``, or, given ``until``, until ``until(frames)`` holds (a
+    condition, with a generous deadline: a busy machine only makes it take longer)."""
     src.open()
     src.start()
-    got, deadline = [], time.monotonic() + seconds
-    while time.monotonic() < deadline:
+    got, deadline = [], time.monotonic() + (timeout_s if until else seconds)
+    while time.monotonic() < deadline and not (until and until(got)):
         got += src.read(0.05)
     src.stop()
     got += src.read(0.0)
+    if until:
+        assert until(got), f"condition not reached in {timeout_s} s ({len(got)} frames)"
     return got
+
+
+class RenderClock:
+    """Stands in for the renderer's perf_counter: time passes only when a stand-in phantom
+    says its render took so long. Render budgets are then decided on known costs, not on
+    how busy the machine is."""
+
+    def __init__(self):
+        self.now_s = 1000.0
+
+    def advance_ms(self, ms: float) -> None:
+        self.now_s += ms / 1e3
+
+    def perf_counter(self) -> float:
+        return self.now_s
+
+    def __getattr__(self, name):  # everything else (monotonic_ns, sleep...) is the real clock
+        return getattr(time, name)
+
+
+@pytest.fixture
+def render_clock(monkeypatch):
+    from usdemo.sim.devices import video
+
+    clock = RenderClock()
+    monkeypatch.setattr(video, "time", clock)
+    return clock
 
 
 def _scan_ms(scan, host_ns):
@@ -34,7 +65,7 @@ def _scan_ms(scan, host_ns):
 def test_frames_show_the_scan_at_their_true_time():
     scan = SimulatedScan(StandInDemo())
     src = SimVideoSource(scan, StandInPhantom(), size=SIZE, fps=60.0)
-    got = _stream(src, 0.6)
+    got = _stream(src, 0.6, until=lambda g: len(g) >= 20)
     info = src.info
     assert info.shape == (120, 160, 3) and info.device_clock == "ms_monotonic" and info.nominal_rate_hz == 60.0
     assert len(got) >= 5
@@ -56,8 +87,7 @@ def test_frames_show_the_scan_at_their_true_time():
 def test_latency_shifts_the_stamps_not_the_picture():
     scan = SimulatedScan(StandInDemo())
     src = SimVideoSource(scan, StandInPhantom(), size=SIZE, fps=60.0, latency_ms=45.0, stamp_jitter_ms=0.0)
-    got = _stream(src, 0.4)
-    assert len(got) >= 10
+    got = _stream(src, 0.4, until=lambda g: len(g) >= 10)
     for s in got:
         shown_ns = scan.t0_ns + decode_ms(s.data) * 1_000_000
         assert abs(s.device_t * 1e6 - shown_ns - 45e6) <= 0.6e6  # decode resolution is 1 ms
@@ -69,8 +99,7 @@ def test_clock_offset_drift_and_delay_keep_truth_exact():
     scan = SimulatedScan(StandInDemo())
     faults = Faults(clock_offset_s=2.5, drift_ppm=80.0, delay_min_ms=1.0, delay_max_ms=4.0, seed=3)
     src = SimVideoSource(scan, StandInPhantom(), size=SIZE, fps=60.0, faults=faults)
-    got = _stream(src, 0.4)
-    assert len(got) >= 10
+    got = _stream(src, 0.4, until=lambda g: len(g) >= 10)
     for s in got:
         t = src.true_ns(s)
         assert decode_ms(s.data) == _scan_ms(scan, t)
@@ -92,7 +121,8 @@ def test_unplug_and_replug():
     scan = SimulatedScan(StandInDemo(), t0_ns=time.monotonic_ns())
     src = SimVideoSource(scan, StandInPhantom(), size=SIZE, fps=60.0,
                          faults=Faults(disconnect_at_s=0.3, reconnect_after_s=0.25))
-    got = _stream(src, 0.9)
+    # read until frames from after the replug (scan time 0.55 s) have come, however long that takes
+    got = _stream(src, 0.9, until=lambda g: bool(g) and src.true_ns(g[-1]) > scan.t0_ns + 700_000_000)
     assert src.stats.reconnects == 1 and src.stats.connected
     k = np.round((np.array([src.true_ns(s) for s in got]) - scan.t0_ns) * 60 / 1e9).astype(int)
     assert np.max(np.diff(k)) >= 14  # about 0.25 s of frames missing
@@ -160,11 +190,10 @@ def test_run_twin_writes_a_replayable_file(tmp_path):
     assert str(path) in lines[0] and "UvcCapture" in lines[-1]
 
 
-def test_render_size_is_chosen_to_fit_the_frame_period():
-    class SlowAtFullSize(StandInPhantom):  # 40 ms at 160x120, next to nothing below
+def test_render_size_is_chosen_to_fit_the_frame_period(render_clock):
+    class SlowAtFullSize(StandInPhantom):  # 40 ms at 160x120, 1 ms below (on the render clock)
         def render(self, quat, wrench, offset_mm, size, frame_index=0, time_s=None):
-            if size == (120, 160):
-                time.sleep(0.04)
+            render_clock.advance_ms(40.0 if size == (120, 160) else 1.0)
             return super().render(quat, wrench, offset_mm, size, frame_index, time_s)
 
     src = SimVideoSource(SimulatedScan(StandInDemo()), SlowAtFullSize(), size=SIZE, fps=60.0)
@@ -181,13 +210,12 @@ def test_renderer_resizes():
     assert img.shape == (240, 320, 3) and decode_ms(img) == 1500
 
 
-def test_render_size_steps_down_when_rendering_gets_slower():
-    class SlowsDown(StandInPhantom):  # fast while open() times it, then 20 ms at full size
+def test_render_size_steps_down_when_rendering_gets_slower(render_clock):
+    class SlowsDown(StandInPhantom):  # 2 ms while fit() times it, then 20 ms at full size
         slow = False
 
         def render(self, quat, wrench, offset_mm, size, frame_index=0, time_s=None):
-            if self.slow and size == (120, 160):
-                time.sleep(0.02)
+            render_clock.advance_ms(20.0 if self.slow and size == (120, 160) else 2.0)
             return super().render(quat, wrench, offset_mm, size, frame_index, time_s)
 
     phantom = SlowsDown()
