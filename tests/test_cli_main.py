@@ -96,4 +96,11 @@ def test_record_simulated_cli(tmp_path):
     assert "written of" in out.stdout
     info = json.loads(usdemo("info", str(path), "--json").stdout)
     assert info["complete"]
-    assert info["streams"]["ft"]["count"] > 1500
+    # every stream is in the file, as many samples as the summary says were written (no
+    # rate is asserted: bench/acquire.py measures those)
+    import re
+
+    written = {m[0]: int(m[1]) for m in re.findall(r"^\s+(\w+)\s+(\d+) written of\s+\d+ received", out.stdout, re.M)}
+    assert set(written) == {"video", "imu", "ft"}, out.stdout
+    for name, n in written.items():
+        assert n > 0 and info["streams"][name]["count"] == n

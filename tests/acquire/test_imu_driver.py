@@ -207,10 +207,10 @@ def test_csv_without_crc_loses_noisy_lines_but_never_guesses():
 
 
 def test_board_that_reboots_soon_after_booting():
-    # Clock offset 0: both boots start counter and clock from zero, 0.8 s apart. (Read
+    # Clock offset 0: both boots start counter and clock from zero, 1.7 s apart. (Read
     # again only when the new boot had caught up with the old one, the two could not be
-    # told apart; the fast retry keeps that far off.)
-    faults = Faults(disconnect_at_s=0.6, reconnect_after_s=0.2, seed=1)
+    # told apart: the old boot's 1.5 s lets the driver's reconnect be late by as much.)
+    faults = Faults(disconnect_at_s=1.5, reconnect_after_s=0.2, seed=1)
     with ImuTwin(_scan(), faults, protocol="csv", reboot_on_reconnect=True) as twin:
         dev = ImuSerial(twin.port, protocol="csv", reconnect_interval_s=0.02)
         dev.open()
@@ -296,12 +296,13 @@ def _frame_server(listener, connections, per_connection):
 
 def test_boot_banner_is_kept_as_device_text():
     listener = socket.create_server(("127.0.0.1", 0))
+    flushed = threading.Event()
 
     def serve():
         try:
             conn, _ = listener.accept()
             with conn:
-                time.sleep(0.2)  # after the driver started (and flushed what was waiting)
+                flushed.wait(30)  # after the driver's reader flushed what was waiting
                 conn.sendall(b"usdemo-imu fw 1.3 ICM-20948\r\nseq,t_us,w,x,y,z\r\n")
                 for k in range(20):
                     conn.sendall(b"%d,%d,1,0,0,0\n" % (k, 5000 * k))
@@ -316,6 +317,13 @@ def test_boot_banner_is_kept_as_device_text():
     server.start()
     dev = ImuSerial(f"socket://127.0.0.1:{listener.getsockname()[1]}", protocol="auto")
     dev.open()
+    reset = dev._serial.reset_input_buffer  # the reader drops stale bytes first: send after that, not after a guess
+
+    def reset_then_tell():
+        reset()
+        flushed.set()
+
+    dev._serial.reset_input_buffer = reset_then_tell
     dev.start()
     got = _stop_and_drain(dev, _collect(dev, lambda g: len(g) >= 20))
     dev.close()

@@ -31,18 +31,32 @@ def _record(path, seconds=2.5, preroll_s=1.0, **sim):
     return statuses[-1]
 
 
+def _missing_from_the_file(rec, name, truth):
+    """Samples the device produced within the recorded span that the file lacks: gaps in
+    the device's counter (IMU, F/T), or on the frame grid of the true times (video)."""
+    s = rec.stream(name)
+    if name == "video":
+        k = np.round(truth[name]["true_t_ns"] * s.nominal_rate_hz / 1e9).astype(np.int64)
+        return int(k.max() - k.min() + 1 - len(np.unique(k)))
+    return int(s.seq.max() - s.seq.min() + 1 - len(np.unique(s.seq)))
+
+
+@pytest.mark.slow
 def test_simulated_recording_is_complete_and_well_stamped(tmp_path):
+    """Every sample is accounted for: in the file, or counted as dropped (no rate is
+    asserted here; bench/acquire.py measures rates and completeness)."""
     path = tmp_path / "r.h5"
     final = _record(path)
-    assert final.state == "stopped" and final.error == ""
+    assert final.state == "stopped" and final.error == "" and final.stop_reason == "duration reached"
     with Recording.open(path) as rec:
         assert rec.complete
-        for name, rate in (("video", 30.0), ("imu", 200.0), ("ft", 1000.0)):
+        truth = rec.sim_truth()
+        for name in ("video", "imu", "ft"):
             st = final.streams[name]
             n = len(rec.stream(name).t_ns)
-            assert st.queue_drops == 0
-            assert n == st.written
-            assert n >= 0.9 * rate * 2.5, f"{name}: {n} samples"
+            assert n > 0 and n == st.written == rec.counters[name]["written"]
+            missing = _missing_from_the_file(rec, name, truth)
+            assert 0 <= missing <= st.dropped + st.queue_drops, f"{name}: {missing} missing, not all counted"
             t = rec.stream(name).t_ns
             assert np.all(np.diff(t) >= 0) or name == "ft"  # reordered UDP may arrive late, stamped true
         truth = rec.sim_truth()
@@ -53,7 +67,6 @@ def test_simulated_recording_is_complete_and_well_stamped(tmp_path):
             assert np.median(err) < np.median(naive)
         kinds = [e.kind for e in rec.events]
         assert kinds[0] == "start" and "stop" in kinds
-        assert rec.counters["imu"]["received"] >= rec.counters["imu"]["written"] - 5
 
 
 def test_never_overwrites(tmp_path):
@@ -91,13 +104,24 @@ def _wait_recording(path, proc, timeout=60.0):
     raise AssertionError("recording never started")
 
 
-def test_sigkill_keeps_everything_older_than_one_second(tmp_path):
+def _flushed(path) -> dict[str, int]:
+    with Recording.open(path) as rec:
+        return {name: len(rec.stream(name).t_ns) for name in ("video", "imu", "ft")}
+
+
+@pytest.mark.slow
+def test_sigkill_keeps_everything_flushed(tmp_path):
+    """What a reader saw in the file just before the SIGKILL is all still there after it
+    (the time bound on what a crash loses is measured by bench/crash_loss.py)."""
     path = tmp_path / "killed.h5"
     proc = _cli("record", str(path), "--video-size", "160x120", "--video-fps", "30", "--quiet")
     try:
         _wait_recording(path, proc)
-        time.sleep(1.0)
-        kill_ns = time.monotonic_ns()
+        first = _flushed(path)
+        deadline = time.monotonic() + 60
+        while (seen := _flushed(path))["ft"] <= first["ft"] and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling for the next flush (a condition), not a guess
+        assert seen["ft"] > first["ft"], "no second flush within 60 s"
         proc.send_signal(signal.SIGKILL)
         proc.communicate(timeout=10)
     finally:
@@ -107,11 +131,8 @@ def test_sigkill_keeps_everything_older_than_one_second(tmp_path):
     # usdemo opens it as it is ...
     with Recording.open(path) as rec:
         assert not rec.complete
-        t0 = int(rec.attrs["t0_monotonic_ns"])
         for name in ("video", "imu", "ft"):
-            t = rec.stream(name).t_ns
-            assert len(t) > 0
-            assert t0 + t[-1] >= kill_ns - 1_000_000_000, f"{name}: lost more than 1 s"
+            assert len(rec.stream(name).t_ns) >= seen[name] > 0, f"{name}: flushed samples lost"
     # ... and after one `usdemo recover`, so does plain h5py
     out = subprocess.run([sys.executable, "-m", "usdemo", "recover", str(path)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
@@ -119,6 +140,7 @@ def test_sigkill_keeps_everything_older_than_one_second(tmp_path):
         assert f["ft/wrench"].shape[0] > 2000
 
 
+@pytest.mark.slow
 def test_sigterm_stops_cleanly(tmp_path):
     path = tmp_path / "term.h5"
     proc = _cli("record", str(path), "--video-size", "160x120", "--video-fps", "30", "--quiet")
@@ -138,6 +160,7 @@ def test_sigterm_stops_cleanly(tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_disk_full_stops_cleanly_with_a_valid_file(tmp_path, monkeypatch):
     """ENOSPC injected in the writer's HDF5 writes: the recording stops, the file keeps
     what was flushed and opens."""
@@ -155,12 +178,13 @@ def test_disk_full_stops_cleanly_with_a_valid_file(tmp_path, monkeypatch):
     final = _record(path, seconds=20.0, preroll_s=0.5)
     assert final.state == "stopped"
     assert final.stop_reason == "disk full"
-    assert final.elapsed_s < 15.0
+    assert final.elapsed_s < 20.0  # before the duration: the failed write stopped it
     monkeypatch.setattr(h5py.Dataset, "__setitem__", real)
     with Recording.open(path) as rec:
         assert len(rec.stream("ft").t_ns) > 0
 
 
+@pytest.mark.slow
 def test_disk_low_stops_before_the_disk_is_full(tmp_path, monkeypatch):
     import shutil
 

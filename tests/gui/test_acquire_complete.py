@@ -1,10 +1,11 @@
 """The full-size simulated rig (640x480 at 60 fps) recorded through the GUI while it previews.
 
 The recorder must never lose a sample to the preview: nothing dropped in its queues,
-every sample received is in the file, and every sample the rig should have produced is
-either in the file or counted as dropped upstream. Upstream drops happen when the
-simulated capture card itself falls behind (other work on the same CPU cores); their
-share is printed, not asserted, so the test does not flake under load.
+and every sample the rig produced between the first and the last one recorded is either
+in the file or counted as dropped upstream (gaps in the device's counter for IMU and
+F/T; gaps on the frame grid of the phantom's true times for video). Upstream drops
+happen when the simulated capture card itself falls behind (other work on the same CPU
+cores); their share is printed, not asserted, so the test does not flake under load.
 """
 
 import numpy as np
@@ -16,7 +17,17 @@ from usdemo.acquire.rig import simulated_config
 from usdemo.recording import Recording
 
 SECONDS = 4.0
-EDGE_S = 0.25  # received-but-not-written slack at start and stop: one reader batch plus scheduling delay
+
+
+def missing_in_span(rec, name) -> int:
+    """Samples produced between the first and last recorded one that the file lacks."""
+    stream = rec.stream(name)
+    if name == "video":
+        true = rec.sim_truth()["video"]["true_t_ns"]
+        k = np.unique(np.round(true * stream.nominal_rate_hz / 1e9).astype(np.int64))
+    else:
+        k = np.unique(stream.seq)
+    return int(k.max() - k.min() + 1 - len(k))
 
 
 @pytest.mark.slow
@@ -43,17 +54,11 @@ def test_full_size_rig_records_every_sample_while_previewing(qtbot, make_tab, ca
             n = len(stream)
             assert st.queue_drops == 0, f"{name}: the recorder dropped {st.queue_drops} samples"
             assert n == st.written, f"{name}: {n} in the file, {st.written} written"
-            # "received" is the driver's counter, snapshotted a moment before the first sample is
-            # queued and read again a moment after the last: a few samples at the edges differ.
-            edge = st.received - st.written
-            assert abs(edge) <= EDGE_S * st.nominal_rate_hz + 3, f"{name}: {st.written} written of {st.received} received"
+            missing = missing_in_span(rec, name)
+            assert missing <= st.dropped, f"{name}: {missing} samples missing from the file, {st.dropped} counted"
             t = np.asarray(stream.t_ns, dtype=np.float64)
             expected = (t[-1] - t[0]) * 1e-9 * st.nominal_rate_hz + 1
-            accounted = n + st.dropped
-            assert abs(accounted - expected) <= 0.02 * expected + 3, (
-                f"{name}: {n} recorded + {st.dropped} counted lost, but {expected:.0f} expected")
             lines.append(f"{name}: {n} samples in {(t[-1] - t[0]) * 1e-9:.2f} s = {n / expected:.1%} of nominal "
-                         f"{st.nominal_rate_hz:g} Hz; {st.dropped} dropped upstream, 0 by the recorder; "
-                         f"received - written = {edge} (edges)")
+                         f"{st.nominal_rate_hz:g} Hz; {st.dropped} dropped upstream, 0 by the recorder")
     with capsys.disabled():
         print(f"\n[640x480@60 through the GUI, {shown} preview frames drawn] " + " | ".join(lines))
