@@ -4,6 +4,8 @@ import pkgutil
 import subprocess
 import sys
 
+import pytest
+
 import usdemo
 
 QT_MODULES = ("PySide6", "pyqtgraph", "shiboken6")
@@ -16,6 +18,7 @@ def _core_modules():
         yield info.name
 
 
+@pytest.mark.slow
 def test_core_modules_do_not_load_qt():
     names = list(_core_modules())
     assert "usdemo.cli" in names

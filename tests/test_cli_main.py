@@ -29,6 +29,7 @@ def test_each_command_has_help(name):
     assert "usage: usdemo" in out.stdout
 
 
+@pytest.mark.slow
 def test_simulate_then_info(tmp_path):
     path = tmp_path / "s.h5"
     out = usdemo("simulate", str(path), "--subject", "2", "--seconds", "3", "--seed", "5", "--size", "96x72")
@@ -89,6 +90,7 @@ def test_bad_option_values_are_one_line():
     assert "size must look like" in out.stderr
 
 
+@pytest.mark.slow
 def test_record_simulated_cli(tmp_path):
     path = tmp_path / "r.h5"
     out = usdemo("record", str(path), "--simulate", "--duration", "2", "--video-size", "160x120", "--quiet")

@@ -25,6 +25,7 @@ def test_estimate_lag_on_synthetic_signals():
 
 
 @pytest.mark.parametrize("latency_ms", [40.0])
+@pytest.mark.slow
 def test_calibration_finds_injected_video_latency(tmp_path, latency_ms):
     cfg = simulated_config(video_size=(160, 120), video_fps=30.0, motion="periodic")
     cfg.devices["video"]["latency_ms"] = latency_ms

@@ -24,6 +24,7 @@ def labelled(recording, usdemo_main):
     return recording
 
 
+@pytest.mark.slow
 def test_simulate_report_merge(recording, usdemo_cli, usdemo_main, tmp_path):
     rc, out, err = usdemo_cli("labels", "simulate", recording, "--annotators", "3", "--seed", "1")
     assert rc == 0, err

@@ -44,6 +44,7 @@ def png_size(path: Path) -> tuple[int, int]:
     return struct.unpack(">II", head[16:24])
 
 
+@pytest.mark.slow
 def test_screenshot_writes_an_image_of_the_window_size(tmp_path):
     rig = tmp_path / "rig.toml"
     rig.write_text(SMALL_RIG)

@@ -24,6 +24,7 @@ def usdemo(*argv) -> int:
     return _resolve(args.handler)(args)
 
 
+@pytest.mark.slow
 def test_train_then_evaluate_json(study, tmp_path, capsys):
     run = tmp_path / "run"
     assert usdemo("train", study, "--out", run, "--variant", "net2", "--epochs", "1", "--warm-start-epochs", "1",
@@ -48,6 +49,7 @@ def test_resume_through_the_cli(study, tmp_path, capsys):
         usdemo("train", study, "--out", run, "--resume", run / "last.pt", "--lr", "0.5")
 
 
+@pytest.mark.slow
 def test_ablate_writes_table_and_chart(study, tmp_path, capsys):
     out = tmp_path / "ablation"
     assert usdemo("ablate", study, "--runs", "2", "--out", out, "--variants", "net1", "net4",
@@ -78,6 +80,7 @@ def test_export_checks_against_onnxruntime(study, tmp_path, capsys):
     assert result["max_abs_diff"] < 1e-4
 
 
+@pytest.mark.slow
 def test_usdemo_train_end_to_end(study, tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -14,6 +14,7 @@ from usdemo.model import load_checkpoint
 pytestmark = pytest.mark.skipif(not torch.distributed.is_available(), reason="torch built without distributed")
 
 
+@pytest.mark.slow
 def test_two_cpu_processes_train_one_model(study, tmp_path):
     out = tmp_path / "run"
     job = Path(__file__).with_name("ddp_job.py")

@@ -81,6 +81,7 @@ def test_explores_with_large_tilts_holds_good_views_and_varies_force():
     assert np.all(span > 2.0)
 
 
+@pytest.mark.slow
 def test_good_frames_are_35_to_40_percent_for_every_subject():
     for s in make_subjects(5):
         fractions = []
