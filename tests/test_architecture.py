@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import usdemo
 
 QT_MODULES = ("PySide6", "pyqtgraph", "shiboken6")
@@ -53,6 +55,7 @@ def _imported(path: Path) -> set[str]:
     return _imports_in(path.read_text(encoding="utf-8"), package)
 
 
+@pytest.mark.slow
 def test_core_modules_do_not_load_qt():
     names = list(_core_modules())
     for moved in ("usdemo.cli", "usdemo.acquire.session", "usdemo.acquire.health", "usdemo.acquire.pacing",

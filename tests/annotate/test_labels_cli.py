@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 
 import numpy as np
@@ -23,6 +24,7 @@ def labelled(recording, usdemo_main):
     return recording
 
 
+@pytest.mark.slow
 def test_simulate_report_merge(recording, usdemo_cli, usdemo_main, tmp_path):
     rc, out, err = usdemo_cli("labels", "simulate", recording, "--annotators", "3", "--seed", "1")
     assert rc == 0, err
@@ -113,7 +115,7 @@ def test_bad_csv_is_refused_whole_with_file_and_line(recording, usdemo_cli, usde
 def test_bad_csv_rows(tmp_path, text, message):
     bad = tmp_path / "bad.csv"
     bad.write_text(text)
-    with pytest.raises(LabelError) as info:
+    with pytest.raises(LabelError, match=re.escape(message)) as info:
         read_label_csv(bad, 240)
     assert f"{bad}{message}" in str(info.value) and "\n" not in str(info.value)
 

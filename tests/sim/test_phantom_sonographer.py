@@ -81,6 +81,7 @@ def test_explores_with_large_tilts_holds_good_views_and_varies_force():
     assert np.all(span > 2.0)
 
 
+@pytest.mark.slow
 def test_good_frames_are_35_to_40_percent_for_every_subject():
     for s in make_subjects(5):
         fractions = []
@@ -103,9 +104,9 @@ def test_force_alone_makes_a_share_of_the_bad_frames():
 
 def test_time_outside_the_demonstration_is_refused(demo):
     for bad in (-0.01, 40.01, np.nan):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=r"time must lie in \[0, 40\] s"):
             demo.state_at(bad)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"times must lie in \[0, 40\] s"):
         demo.state_at(np.array([1.0, 41.0]))
 
 
