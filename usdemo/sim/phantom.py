@@ -19,10 +19,13 @@ from usdemo.sim.frames import as_quat_array, rotation_from_wxyz
 from usdemo.sim.quality import (APERTURE_HALF_M, QUALITY_THRESHOLD, contact_moment, label,
                                 quality, quality_terms)
 from usdemo.sim.render import render_gray
-from usdemo.sim.subject import Subject
+from usdemo.sim.subject import COMPRESSIBLE_FRACTION, Subject, compression_ratio, indentation_mm
 
 NOMINAL_FPS = 30.0  # frame_index -> tissue time when no time is given
 ROUGHNESS_N = 0.9  # how unevenly gel and skin couple along the face
+COUPLING_FULL_N = 2.0  # local face pressure (equivalent N) at which the gel film couples fully
+COUPLING_NONE_N = 0.2  # ... and below which that part of the face transmits nothing
+SQUASH_START = 0.30  # compression ratio where the soft layers stiffen and load reaches the kidney
 MAX_SIZE = 4096
 DEPTH_MARK_GRAY = 200
 
@@ -83,13 +86,14 @@ class Phantom:
         return f"Phantom({self.subject.pseudonym}, seed={self.seed})"
 
     def _rib_lines(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Two ribs bounding the acoustic window, roughly along the best view's lateral axis."""
+        """Two ribs bounding the acoustic window (the subject frame's origin), roughly
+        along the kidney's long axis as seen on the skin."""
         s = self.subject
-        best = s.best_rotation.as_matrix()
-        a = np.arctan2(best[1, 0], best[0, 0]) + np.radians(s.rib_angle_deg)
+        long_axis = s.kidney_axes[:, 0]
+        a = np.arctan2(long_axis[1], long_axis[0]) + np.radians(s.rib_angle_deg)
         direction = np.array([np.cos(a), np.sin(a), 0.0])
         across = np.array([-np.sin(a), np.cos(a), 0.0])
-        window = np.array([*s.best_offset_mm, s.rib_depth_mm])
+        window = np.array([0.0, 0.0, s.rib_depth_mm])
         return [(window + sign * s.rib_gap_mm * across, direction) for sign in (-1.0, 1.0)]
 
     # -- ground truth ---------------------------------------------------------------
@@ -108,14 +112,18 @@ class Phantom:
     # -- tissue mechanics -----------------------------------------------------------
     def indentation_mm(self, fz: float) -> float:
         """How far the soft layers above the kidney are compressed at contact force fz."""
-        s = self.subject
-        limit = 0.45 * (s.fat_mm + s.muscle_mm)
-        return float(limit * (1.0 - np.exp(-max(fz, 0.0) / (s.stiffness_n_per_mm * limit))))
+        return indentation_mm(self.subject, fz)
 
     def kidney_squash(self, fz: float) -> float:
-        """Fractional flattening of the kidney along the beam; starts near the window's top."""
-        hi = self.subject.force_window_n[1]
-        return float(0.2 * np.clip((fz - 0.8 * hi) / (0.9 * hi), 0.0, 1.0) ** 1.5)
+        """Fractional flattening of the kidney along the beam.
+
+        It starts where the soft layers near their compressibility limit (SQUASH_START of
+        the way to COMPRESSIBLE_FRACTION) and load passes to the organ: far beyond the
+        acceptable compression, so an excessive press mostly does not show.
+        """
+        c = compression_ratio(self.subject, fz)
+        span = COMPRESSIBLE_FRACTION - SQUASH_START
+        return float(0.2 * np.clip((c - SQUASH_START) / span, 0.0, 1.0) ** 1.5)
 
     def breathing_shift_mm(self, time_s: float) -> float:
         """Kidney displacement along its long axis at tissue time ``time_s``."""
@@ -144,13 +152,14 @@ class Phantom:
     def contact_gain(self, fz: float, wrench: np.ndarray) -> np.ndarray | None:
         """Per aperture column: 1 in contact, 0 where the face has lifted (None: all in contact).
 
-        Dropout starts well below the good window (at 0.75 of its low end) and is
-        complete at 0.2 of it, so a slightly too soft probe still looks coupled.
+        Contact physics alone: the gel film couples where the local face pressure (the
+        linear profile of Fz and the face moment, plus skin roughness) exceeds
+        COUPLING_NONE_N and fully from COUPLING_FULL_N, the same for every subject; the
+        acceptable compression plays no part, so the image cannot leak it.
         """
-        lo = self.subject.force_window_n[0]
         pressure = fz - 3.0 * float(contact_moment(wrench)) * self._bin_u / APERTURE_HALF_M
         pressure = pressure + ROUGHNESS_N * self.textures.roughness_n
-        gain = _smoothstep((pressure - 0.2 * lo) / (0.55 * lo)).astype(np.float32)
+        gain = _smoothstep((pressure - COUPLING_NONE_N) / (COUPLING_FULL_N - COUPLING_NONE_N)).astype(np.float32)
         return None if gain.min() >= 0.999 else gain
 
     # -- rendering ------------------------------------------------------------------

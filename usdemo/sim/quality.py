@@ -1,9 +1,17 @@
 """Ground-truth image quality q*(pose, force, offset) of the phantom, and its label.
 
 q* = q_view * q_window * q_contact * q_shear, each factor in [0, 1]; a frame is good
-when q* >= QUALITY_THRESHOLD. The force factors are sharper than what the image shows
-of force (docs/phantom.md, "Why force matters"), which is what lets a model that sees
-the force beat one that sees only the image.
+when q* >= QUALITY_THRESHOLD (docs/phantom.md, "Ground truth").
+
+- q_view: orientation and probe position against the subject's best view (the image shows it);
+- q_window: the compression ratio indentation / (fat + muscle) inside the subject's
+  compression window: too little leaves the kidney behind uncompressed fat and bowel
+  gas, too much distorts it and hurts. The force that gives it depends on the layers'
+  thickness and stiffness, which the image shows, so image and force decide together;
+- q_contact: both ends of the face coupled (absolute gel-film pressure; a lifted end
+  shadows its side of the image, so the image shows it);
+- q_shear: the lateral force within static friction (mu * Fz); beyond it the probe
+  slips and the skin is dragged, which no single frame shows but the sensor measures.
 """
 
 from __future__ import annotations
@@ -13,13 +21,13 @@ import dataclasses
 import numpy as np
 
 from usdemo.sim.frames import rotation_from_wxyz
-from usdemo.sim.subject import Subject
+from usdemo.sim.subject import Subject, compression_ratio
 
 QUALITY_THRESHOLD = 0.5
-FORCE_EDGE_N = 0.35  # width of the logistic edges of the force window
-CONTACT_EDGE_N = 0.5
-SHEAR_EDGE_N = 0.4
-CONTACT_FRACTION = 0.55  # edge pressure below this fraction of the window's low end loses contact
+COMPRESSION_EDGE = 0.006  # width of the logistic edges of the compression window (ratio units)
+CONTACT_EDGE_N = 0.4
+SHEAR_EDGE_N = 0.3
+COUPLING_N = 1.0  # equivalent edge pressure (N) below which the gel film at that end breaks
 SENSOR_TO_TIP_M = 0.06  # F/T sensor origin to the probe face, along the beam
 APERTURE_HALF_M = 0.026  # half the length of the convex array along the image's lateral axis
 
@@ -49,10 +57,21 @@ def edge_force(wrench: np.ndarray, u: np.ndarray | float) -> np.ndarray:
 @dataclasses.dataclass
 class QualityTerms:
     view: np.ndarray  # orientation and offset alignment
-    window: np.ndarray  # Fz inside the subject's window
+    window: np.ndarray  # compression ratio inside the subject's window
     contact: np.ndarray  # both ends of the face in contact
-    shear: np.ndarray  # no large lateral push
+    shear: np.ndarray  # lateral force within static friction
     total: np.ndarray
+    compression: np.ndarray | None = None  # indentation / (fat + muscle)
+
+    @property
+    def image(self) -> np.ndarray:
+        """The part of q* a single image shows: the view and the coupling."""
+        return self.view * self.contact
+
+    @property
+    def force_only_bad(self) -> np.ndarray:
+        """Frames that look acceptable (image part >= threshold) but are not: only force tells."""
+        return (self.image >= QUALITY_THRESHOLD) & (self.total < QUALITY_THRESHOLD)
 
 
 def _broadcast_inputs(quat_wxyz, wrench, offset_mm):
@@ -81,13 +100,15 @@ def quality_terms(subject: Subject, quat_wxyz, wrench, offset_mm=(0.0, 0.0)) -> 
     m2 += np.sum((o - np.asarray(subject.best_offset_mm)) ** 2, axis=1) / subject.offset_tolerance_mm**2
     view = np.exp(-0.5 * m2)
 
-    lo, hi = subject.force_window_n
+    lo, hi = subject.compression_window
     fz = w[:, 2]
-    window = _logistic((fz - lo) / FORCE_EDGE_N) * _logistic((hi - fz) / FORCE_EDGE_N)
+    c = np.atleast_1d(compression_ratio(subject, fz))
+    window = _logistic((c - lo) / COMPRESSION_EDGE) * _logistic((hi - c) / COMPRESSION_EDGE)
     weakest_edge = fz - 3.0 * np.abs(contact_moment(w)) / APERTURE_HALF_M
-    contact = _logistic((weakest_edge - CONTACT_FRACTION * lo) / CONTACT_EDGE_N)
-    shear = _logistic((subject.max_shear_n - np.hypot(w[:, 0], w[:, 1])) / SHEAR_EDGE_N)
-    return QualityTerms(view, window, contact, shear, view * window * contact * shear)
+    contact = _logistic((weakest_edge - COUPLING_N) / CONTACT_EDGE_N)
+    grip = subject.friction * np.maximum(fz, 0.0)
+    shear = _logistic((grip - np.hypot(w[:, 0], w[:, 1])) / SHEAR_EDGE_N)
+    return QualityTerms(view, window, contact, shear, view * window * contact * shear, c)
 
 
 def quality(subject: Subject, quat_wxyz, wrench, offset_mm=(0.0, 0.0)) -> np.ndarray | float:

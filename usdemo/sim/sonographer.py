@@ -1,12 +1,14 @@
 """A simulated sonographer scanning one subject, and a periodic calibration motion.
 
-The sonographer puts the probe vertically on the acoustic window and presses, then
-repeats: explore (smooth moves with tilts of tens of degrees around where she believes
-the best view is, sliding a few millimetres, pressing more or less), approach a good
-view, hold it with small drift while the force wanders, sometimes too soft, too hard,
-pushed sideways or rocked. She watches the screen, so she holds longer after a poor
-stretch: hold lengths are chosen so that the share of good frames over the session
-stays near GOOD_FRACTION_TARGET (the paper's 37.8%).
+She acts on what she perceives, never on the ground truth (usdemo/sim/perception.py):
+she puts the probe on the acoustic window at the textbook starting view, reads the
+thickness of the soft layers on the screen under light contact and presses until she
+feels the probe sink by her habitual share of it (her reference force). Then she
+repeats: explore (moves around the best-looking view she has seen, each judged by the
+image she sees at its end, keeping what looks better), approach that view, and hold
+it while the image keeps looking as good, with small drift, the force wandering about
+her reference, and now and then a lapse: too soft, too hard, pushed sideways, rocked.
+The good share that results is measured, not steered (docs/phantom.md).
 """
 
 from __future__ import annotations
@@ -17,16 +19,23 @@ from scipy.spatial.transform import Rotation
 
 from usdemo.errors import ConfigError
 from usdemo.sim.frames import wxyz_from_rotation
-from usdemo.sim.quality import QUALITY_THRESHOLD, SENSOR_TO_TIP_M, quality
-from usdemo.sim.subject import Subject
+from usdemo.sim.perception import EYE_SIZE as EYE_SIZE_PX
+from usdemo.sim.perception import Eyes, perceived_layer_thickness_mm, population_prior
+from usdemo.sim.quality import SENSOR_TO_TIP_M
+from usdemo.sim.subject import Subject, force_for_compression, indentation_mm
 from usdemo.sim.trajectory import (TABLE_RATE_HZ, Demonstration, check_duration, min_jerk,
                                    table_times)
 
-GOOD_FRACTION_TARGET = 0.378
+GOOD_FRACTION_TARGET = 0.378  # the paper's share of good frames, for comparison only
 FRICTION = 0.25  # gel-on-skin friction coefficient while sliding
 SLIDE_SPEED_MM_S = 2.0  # speed at which sliding friction is half developed
 BREATHING_FORCE_N = 0.35  # contact force swing with the patient's breathing
-_EVAL_STRIDE = 10  # the session planner judges quality at 100 Hz
+HABITUAL_COMPRESSION = (0.13, 0.21)  # share of the layers a sonographer presses in, by habit
+LIGHT_CONTACT_N = 1.5  # the touch at which she reads the layers
+EXPLORE_SIGMA_DEG = (7.0, 9.0, 12.0)  # first search steps: out of plane, in plane, about the beam
+SWEEP_AXIS_P = (0.4, 0.25, 0.35)  # which way she sweeps: fan (out of plane), rock (in plane), rotate
+SWEEP_GLANCES = 7  # images she judges along one sweep
+LOST_VIEW = 0.6  # she leaves a hold when the image scores below this share of her best
 
 
 def _smoothstep(x):
@@ -76,8 +85,9 @@ class _Knots:
 
 
 class _Planner:
-    def __init__(self, subject: Subject, duration_s: float, seed: int):
+    def __init__(self, subject: Subject, duration_s: float, seed: int, eyes: Eyes):
         self.s = subject
+        self.eyes = eyes
         self.rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, subject.index, 0xD3E0])
         self.times = table_times(duration_s)
         n, r = len(self.times), self.rng
@@ -92,95 +102,139 @@ class _Planner:
             "tz": _band_noise(r, n, 1, 0.04, 0.002)[:, 0],
         }
         self.tremor["off_rate"] = np.gradient(self.tremor["off"], 1.0 / TABLE_RATE_HZ, axis=0)
-        self.knots = {"rot": _Knots(np.zeros(3)), "off": _Knots(np.zeros(2)), "fz": _Knots(0.0),
+        self.prior = population_prior()
+        self.knots = {"rot": _Knots(self.prior.as_rotvec()), "off": _Knots(np.zeros(2)), "fz": _Knots(0.0),
                       "push": _Knots(np.zeros(2)), "moment": _Knots(np.zeros(2))}
         self.t = 0.0
         self.phases: list[tuple[float, float, str]] = []
         self.rows: list[np.ndarray] = []
         self.done = 0  # table rows evaluated so far
-        self.good_s = 0.0
-        self.best = subject.best_rotation
-        self.tol = np.radians(subject.tolerance_deg)
-        # Where she believes the best view is: close to it, not exactly on it.
-        self.belief = self.rng.normal(0.0, 0.12, 3) * self.tol
+        # What she has seen: the best-looking view so far (as a rotation vector) and its score.
+        self.belief = self.prior
+        self.belief_off = np.zeros(2)
+        self.belief_score = 0.0
+        self.sigma = np.radians(np.array(EXPLORE_SIGMA_DEG))
+        self.reference_n = 0.0  # her force at first stable contact
+        self.looks = 0
 
     # -- building blocks ----------------------------------------------------------
-    def _rotvec(self, err: np.ndarray) -> np.ndarray:
-        return (self.best * Rotation.from_rotvec(err)).as_rotvec()
-
     def step(self, duration: float, **targets):
         """Move every group named in targets to its new value over ``duration`` seconds."""
         self.t += duration
         for name, knots in self.knots.items():
             knots.add(self.t, targets.get(name))
 
-    def window_force(self, margin: float = 0.12) -> float:
-        lo, hi = self.s.force_window_n
-        w = hi - lo
-        return float(self.rng.uniform(lo + margin * w, hi - margin * w))
+    def look(self) -> float:
+        """Score the image she sees at the rest point just reached."""
+        k = self.knots
+        fz = float(k["fz"].last[0])
+        push, moment = k["push"].last, k["moment"].last
+        wrench = np.array([push[0], push[1], fz, -SENSOR_TO_TIP_M * push[1] + moment[0],
+                           SENSOR_TO_TIP_M * push[0] + moment[1], 0.0])
+        self.looks += 1
+        return self.eyes.look(k["rot"].last, wrench, k["off"].last, self.t, self.looks)
+
+    def look_at(self, rotvec, fz: float, offset, t: float) -> float:
+        """Score the image at a point she passes through (no lateral push assumed)."""
+        self.looks += 1
+        return self.eyes.look(rotvec, np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0]), offset, t, self.looks)
+
+    def hold_force(self, spread: float = 0.12) -> float:
+        return float(self.reference_n * self.rng.uniform(1.0 - spread, 1.0 + spread))
+
+    def perturbed(self, sigma) -> np.ndarray:
+        return (self.belief * Rotation.from_rotvec(self.rng.normal(0.0, 1.0, 3) * sigma)).as_rotvec()
 
     # -- phases -------------------------------------------------------------------
     def place(self):
-        t0 = self.t
-        self.step(self.rng.uniform(0.8, 1.5), fz=self.window_force(0.3))
+        r, s, t0 = self.rng, self.s, self.t
+        self.step(r.uniform(0.6, 1.0), fz=LIGHT_CONTACT_N)
+        # She reads the layers under light contact and presses in by her habitual share.
+        thickness = perceived_layer_thickness_mm(s, indentation_mm(s, LIGHT_CONTACT_N), r)
+        travel = r.uniform(*HABITUAL_COMPRESSION) * (thickness + indentation_mm(s, LIGHT_CONTACT_N))
+        self.reference_n = force_for_compression(s, travel / s.soft_layers_mm)  # where the tissue lets her sink that far
+        self.step(r.uniform(0.5, 1.0), fz=self.reference_n)
+        self.belief_score = self.first_score = self.look()
         self.phases.append((t0, self.t, "place"))
 
     def explore(self):
-        r, s, t0 = self.rng, self.s, self.t
-        lo, hi = s.force_window_n
-        for _ in range(int(r.integers(2, 6))):
-            err = self.belief + r.normal(0.0, 1.0, 3) * np.radians([16.0, 16.0, 13.0])
-            norm = np.linalg.norm(err)
-            if norm > np.radians(40.0):
-                err *= np.radians(40.0) / norm
-            off = np.clip(np.asarray(s.best_offset_mm) + r.normal(0.0, 2.5, 2), -6.0, 6.0)
-            self.step(r.uniform(0.7, 1.6), rot=self._rotvec(err), off=off,
-                      fz=r.uniform(0.5 * lo, hi + 2.0), push=r.normal(0.0, 1.0, 2),
-                      moment=r.normal(0.0, 0.005, 2))
-            if r.random() < 0.5:
-                self.step(r.uniform(0.2, 0.8))
+        """Sweeps through the best-looking view so far, one axis at a time, as sonographers
+        fan and rotate the probe: she glances at the image along each sweep and keeps
+        the orientation that looked best."""
+        r, t0 = self.rng, self.t
+        sweeps = int(r.integers(5, 8)) if self.belief_score == self.first_score else int(r.integers(2, 5))
+        for _ in range(sweeps):
+            axis = int(r.choice(3, p=SWEEP_AXIS_P))
+            amplitude = r.uniform(1.0, 2.0) * self.sigma[axis]
+            unit = np.eye(3)[axis]
+            start = (self.belief * Rotation.from_rotvec(-amplitude * unit)).as_rotvec()
+            fz = self.reference_n * r.uniform(0.7, 1.3)
+            off = np.clip(self.belief_off + r.normal(0.0, 1.0, 2), -6.0, 6.0)
+            self.step(r.uniform(0.4, 0.8), rot=start, off=off, fz=fz, push=r.normal(0.0, 0.5, 2),
+                      moment=r.normal(0.0, 0.003, 2))
+            t_start, duration = self.t, r.uniform(1.0, 1.8)
+            self.step(duration, rot=(self.belief * Rotation.from_rotvec(amplitude * unit)).as_rotvec())
+            best_angle, best_seen = None, -1.0
+            for angle in np.linspace(-amplitude, amplitude, SWEEP_GLANCES):
+                rotvec = (self.belief * Rotation.from_rotvec(angle * unit)).as_rotvec()
+                t = t_start + duration * (angle + amplitude) / (2 * amplitude)
+                seen = self.look_at(rotvec, fz, off, t)
+                if seen > best_seen:
+                    best_angle, best_seen = angle, seen
+            # A second look at the best-looking angle before she trusts it.
+            chosen = (self.belief * Rotation.from_rotvec(best_angle * unit)).as_rotvec()
+            best_seen = 0.5 * (best_seen + self.look_at(chosen, fz, off, self.t))
+            if best_seen > self.belief_score:
+                self.belief = self.belief * Rotation.from_rotvec(best_angle * unit)
+                self.belief_off, self.belief_score = off, best_seen
+                self.sigma[axis] = max(self.sigma[axis] * 0.7, np.radians(2.0))
+            else:
+                self.sigma[axis] = min(self.sigma[axis] * 1.15, np.radians(EXPLORE_SIGMA_DEG[axis]))
         self.phases.append((t0, self.t, "explore"))
 
-    def approach(self) -> np.ndarray:
-        r, s, t0 = self.rng, self.s, self.t
-        err = self.belief + r.normal(0.0, 0.25, 3) * self.tol
-        off = np.asarray(s.best_offset_mm) + r.normal(0.0, 0.2 * s.offset_tolerance_mm, 2)
-        self.step(r.uniform(0.8, 1.5), rot=self._rotvec(err), off=off, fz=self.window_force(),
-                  push=r.normal(0.0, 0.4, 2), moment=r.normal(0.0, 0.003, 2))
+    def approach(self) -> float:
+        r, t0 = self.rng, self.t
+        self.step(r.uniform(0.6, 1.2), rot=self.perturbed(np.radians(1.0)), off=self.belief_off,
+                  fz=self.hold_force(), push=r.normal(0.0, 0.3, 2), moment=r.normal(0.0, 0.002, 2))
+        seen = self.look()
+        # The same view looks a little different each time (breathing, speckle): she keeps
+        # a running impression of how good her best view is.
+        self.belief_score = 0.5 * (self.belief_score + seen)
         self.phases.append((t0, self.t, "approach"))
-        return err
+        return seen
 
-    def hold(self, err: np.ndarray, duration: float):
-        r, s, t0 = self.rng, self.s, self.t
-        lo, hi = s.force_window_n
+    def hold(self, duration: float):
+        r, t0 = self.rng, self.t
         end = self.t + duration
         # At most one lapse per hold: too soft, too hard, a sideways push or a rocked face.
-        lapse = r.choice(["none", "soft", "hard", "push", "rock"], p=[0.35, 0.22, 0.22, 0.11, 0.10])
-        lapse_step = int(r.integers(0, max(1, int(duration / 1.2))))
+        lapse = r.choice(["none", "soft", "hard", "push", "rock"], p=[0.40, 0.17, 0.19, 0.14, 0.10])
+        lapse_step = int(r.integers(0, max(1, int(duration / 1.0))))
         k = 0
         while end - self.t > 0.3:
-            err = 0.6 * err + 0.4 * self.belief + r.normal(0.0, 0.12, 3) * self.tol
-            targets = dict(rot=self._rotvec(err), fz=self.window_force(),
-                           push=r.normal(0.0, 0.4, 2), moment=r.normal(0.0, 0.003, 2))
+            targets = dict(rot=self.perturbed(np.radians(1.2)), fz=self.hold_force(),
+                           off=self.belief_off + r.normal(0.0, 0.4, 2),
+                           push=r.normal(0.0, 0.3, 2), moment=r.normal(0.0, 0.002, 2))
             if k == lapse_step and lapse != "none":
                 if lapse == "soft":
-                    targets["fz"] = lo - r.uniform(0.6, 2.5)
+                    targets["fz"] = self.reference_n * r.uniform(0.35, 0.65)
                 elif lapse == "hard":
-                    targets["fz"] = hi + r.uniform(0.6, 3.5)
+                    targets["fz"] = self.reference_n * r.uniform(1.7, 2.6)
                 elif lapse == "push":
                     a = r.uniform(0, 2 * np.pi)
-                    targets["push"] = (s.max_shear_n + r.uniform(0.5, 2.0)) * np.array([np.cos(a), np.sin(a)])
+                    targets["push"] = self.reference_n * r.uniform(0.45, 0.8) * np.array([np.cos(a), np.sin(a)])
                 else:
                     targets["moment"] = np.array([0.0, r.choice([-1, 1]) * r.uniform(0.025, 0.04)])
-            self.step(min(r.uniform(0.8, 1.6), end - self.t), **targets)
+            self.step(min(r.uniform(0.6, 1.2), end - self.t), **targets)
             k += 1
+            if self.look() < LOST_VIEW * self.belief_score:
+                break  # the view has gone: look for it again
         self.phases.append((t0, self.t, "hold"))
 
     # -- evaluation ---------------------------------------------------------------
     def evaluate(self, i0: int, i1: int) -> np.ndarray:
         t = self.times[i0:i1]
         trem = {k: v[i0:i1] for k, v in self.tremor.items()}
-        rot = Rotation.from_rotvec(self.knots["rot"].evaluate(t) + trem["rot"])
+        rot = Rotation.from_rotvec(self.knots["rot"].evaluate(t)) * Rotation.from_rotvec(trem["rot"])
         off, off_rate = self.knots["off"].evaluate(t, rate=True)
         off = off + trem["off"]
         off_rate = off_rate + trem["off_rate"]
@@ -200,46 +254,34 @@ class _Planner:
                                   touch * trem["tz"]])
         return np.column_stack([wxyz_from_rotation(rot), wrench, off])
 
-    def commit(self) -> None:
-        """Evaluate the table up to the last rest point and score it."""
-        i1 = min(int(self.t * TABLE_RATE_HZ), len(self.times))
-        if i1 <= self.done:
-            return
-        rows = self.evaluate(self.done, i1)
-        sub = rows[::_EVAL_STRIDE]
-        good = quality(self.s, sub[:, 0:4], sub[:, 4:10], sub[:, 10:12]) >= QUALITY_THRESHOLD
-        self.good_s += float(np.count_nonzero(good)) * _EVAL_STRIDE / TABLE_RATE_HZ
-        self.rows.append(rows)
-        self.done = i1
-
     def run(self, duration_s: float) -> np.ndarray:
+        r = self.rng
         self.place()
-        hold_good = 0.75  # running estimate of the share of good frames while holding
         while self.t < duration_s:
             self.explore()
-            err = self.approach()
-            self.commit()
-            elapsed = self.done / TABLE_RATE_HZ
-            need = GOOD_FRACTION_TARGET * elapsed - self.good_s
-            hold = float(np.clip(need / max(hold_good - GOOD_FRACTION_TARGET, 0.1), 1.5, 14.0))
-            before_good, before_t = self.good_s, self.done
-            self.hold(err, hold)
-            self.commit()
-            span = (self.done - before_t) / TABLE_RATE_HZ
-            if span > 0.5:
-                hold_good = 0.7 * hold_good + 0.3 * (self.good_s - before_good) / span
-        if self.done < len(self.times):
-            self.rows.append(self.evaluate(self.done, len(self.times)))
-        return np.vstack(self.rows)
+            seen = self.approach()
+            # She holds long when the view looks as good as the best she has seen.
+            good_looking = seen >= 0.85 * self.belief_score
+            self.hold(r.uniform(3.0, 8.0) if good_looking else r.uniform(1.0, 2.5))
+        return self.evaluate(0, len(self.times))
 
 
 def demonstrate(subject: Subject, duration_s: float, seed: int = 0) -> Demonstration:
-    """A simulated sonographer's session of ``duration_s`` seconds on ``subject``."""
+    """A simulated sonographer's session of ``duration_s`` seconds on ``subject``.
+
+    She sees the subject through the phantom's images (textures seeded by ``seed``) and
+    never reads the ground truth.
+    """
+    from usdemo.sim.phantom import Phantom
+
     duration = check_duration(duration_s)
-    planner = _Planner(subject, duration, seed)
+    eyes = Eyes(Phantom(subject, seed=seed, max_render_px=EYE_SIZE_PX))
+    planner = _Planner(subject, duration, seed, eyes)
     table = planner.run(duration)
     phases = tuple((a, min(b, duration), n) for a, b, n in planner.phases if a < duration)
-    return Demonstration(subject, duration, seed, table, kind="demonstration", phases=phases)
+    demo = Demonstration(subject, duration, seed, table, kind="demonstration", phases=phases)
+    demo.reference_force_n = planner.reference_n
+    return demo
 
 
 _AXES = {"in_plane": 1, "out_of_plane": 0, "about_beam": 2}
