@@ -160,9 +160,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler="usdemo.commands.demo:run")
 
     from usdemo.commands.gui import add_parser as add_gui_parser
+    from usdemo.commands.simulate_study import add_parser as add_simulate_study_parser
     from usdemo.commands.labels import add_parser as add_labels_parser
     from usdemo.commands.model import add_parsers as add_model_parsers
 
+    add_simulate_study_parser(sub)
     add_labels_parser(sub)
     add_model_parsers(sub)
     add_gui_parser(sub)

@@ -26,6 +26,10 @@ IMU_NOISE_DEG = 0.3
 FT_NOISE_N = 0.025
 FT_NOISE_NM = 0.00125
 CHUNK_S = 1.0  # samples are produced and written a second at a time
+# Frame truth besides q*, label and offset: what the image alone shows of q* (view x
+# coupling) and the compression ratio, so a study can find the frames that look
+# acceptable but are not (docs/phantom.md).
+FRAME_TRUTH = {"q_image": ("float32", ()), "compression": ("float32", ())}
 
 
 @dataclasses.dataclass
@@ -55,12 +59,16 @@ def _noisy_quat(quat: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return q.astype(np.float32)
 
 
-def simulate_recording(path: str | Path, cfg: SimulateConfig) -> Iterator[tuple[int, int]]:
-    """Write the recording; yields (frames written, frames total) as it goes."""
+def simulate_recording(path: str | Path, cfg: SimulateConfig, subject=None) -> Iterator[tuple[int, int]]:
+    """Write the recording; yields (frames written, frames total) as it goes.
+
+    ``subject`` (default ``make_subject(cfg.subject)``) lets a study use another population seed."""
     from usdemo.recording import RecordingWriter
     from usdemo.sim import Phantom, demonstrate, make_subject
 
-    subject = make_subject(cfg.subject)
+    from usdemo.sim.version import phantom_version
+
+    subject = make_subject(cfg.subject) if subject is None else subject
     demo = demonstrate(subject, cfg.seconds, seed=cfg.seed)
     phantom = Phantom(subject, seed=cfg.seed)
     rng = np.random.default_rng([cfg.seed, cfg.subject, 7])
@@ -86,8 +94,9 @@ def simulate_recording(path: str | Path, cfg: SimulateConfig) -> Iterator[tuple[
         notes=cfg.notes,
         frame_shape=(h, w),
         streams=streams,
-        sim=True,
+        sim=FRAME_TRUTH,
         compression=cfg.compression,
+        extra_attrs={"phantom_version": phantom_version()},
         t0_monotonic_ns=t0_mono,
         t0_utc_ns=t0_utc,
     ) as writer:
@@ -96,6 +105,8 @@ def simulate_recording(path: str | Path, cfg: SimulateConfig) -> Iterator[tuple[
             software_version=__version__,
             subject=json.dumps(dataclasses.asdict(subject), default=_jsonable),
             seed=cfg.seed,
+            phantom_version=phantom_version(),
+            reference_force_n=float(getattr(demo, "reference_force_n", float("nan"))),
             sensor_noise=json.dumps({"imu_deg": IMU_NOISE_DEG if cfg.noise else 0.0,
                                      "ft_n": FT_NOISE_N if cfg.noise else 0.0,
                                      "ft_nm": FT_NOISE_NM if cfg.noise else 0.0}),
@@ -142,9 +153,11 @@ def _write_frames(writer, demo, phantom, t_video, idx, shape_hw):
     ])
     t_ns = np.round(times * 1e9).astype(np.int64)
     writer.append("video", frames, t_ns, seq=idx.astype(np.int64), true_t_ns=t_ns)
-    q_star = np.asarray(phantom.quality(state.quat_wxyz, state.wrench, state.offset_mm), dtype=np.float32)
+    terms = phantom.quality_terms(state.quat_wxyz, state.wrench, state.offset_mm)
     label = np.asarray(phantom.label(state.quat_wxyz, state.wrench, state.offset_mm), dtype=np.uint8)
-    writer.write_frame_truth(q_star=q_star, label=label, offset_mm=state.offset_mm.astype(np.float32))
+    writer.write_frame_truth(q_star=terms.total.astype(np.float32), label=label,
+                             offset_mm=state.offset_mm.astype(np.float32),
+                             q_image=terms.image.astype(np.float32), compression=terms.compression.astype(np.float32))
 
 
 def _jsonable(value):
