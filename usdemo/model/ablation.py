@@ -1,10 +1,14 @@
-"""The paper's ablation: Net1-Net4 (and the image-only warm start), each trained several times.
+"""The paper's ablation: Net1-Net4 (and the image-only warm start), by subject.
 
-Run r holds out subject r (mod the number of subjects) -- leave-one-subject-out, so
-no frame of the validation subject is ever trained on -- with seed ``seed + r``. The
-image-only classifier of run r is trained once and warm-starts all four variants of
-that run, so they differ only in what they add to the image. Numbers are those of
-each model's *last* epoch: choosing the epoch on the held-out subject would flatter it.
+Grouped k-fold by subject (default 5 folds; ``scheme="loso"``: leave one subject out):
+in fold r the fold's subjects are the *test* set, scored once at the end; a share of
+the *training* subjects is set aside as validation, and each model's checkpoint is the
+epoch with the best balanced accuracy there, so the test figure is not a maximum over
+epochs. The image-only classifier of fold r is trained once and its chosen checkpoint
+warm-starts every variant of that fold, so they differ only in what they add to the
+image. Each test set is scored against the training labels (the annotators' merged
+votes by default) and against the phantom's truth where it has one. ``random_split``
+adds one run on a random frame split, reported beside and flagged leaky.
 """
 
 from __future__ import annotations
@@ -23,12 +27,22 @@ from usdemo.model.config import TrainConfig
 from usdemo.model.metrics import jsonable
 from usdemo.model.network import IMAGE_ONLY, VARIANTS
 from usdemo.model.progress import Progress
-from usdemo.model.splits import leave_one_subject_out
+from usdemo.model.splits import kfold_with_validation, leave_one_subject_out, subject_split
 from usdemo.model.train import fit, prepare_data
 
-MODEL_INPUTS = {IMAGE_ONLY: "S", "net1": "S + P", "net2": "S + F", "net3": "S, P, F (parallel MLPs)", "net4": "S + [P, F]"}
-MODEL_TITLES = {IMAGE_ONLY: "image only", "net1": "Net1", "net2": "Net2", "net3": "Net3", "net4": "Net4"}
-METRICS = ("train_accuracy", "val_accuracy", "val_balanced_accuracy", "val_roc_auc", "val_f1", "val_ece")
+REFERENCE_SUFFIX = "+ref"  # a variant with the causal force reference as an extra force input
+SCHEMES = ("kfold", "loso")
+
+MODEL_INPUTS = {IMAGE_ONLY: "S", "net1": "S + P", "net2": "S + F", "net3": "S, P, F (parallel MLPs)", "net4": "S + [P, F]",
+                "net2+ref": "S + [F, Fz/ref]", "net4+ref": "S + [P, F, Fz/ref]"}
+MODEL_TITLES = {IMAGE_ONLY: "image only", "net1": "Net1", "net2": "Net2", "net3": "Net3", "net4": "Net4",
+                "net2+ref": "Net2 + ref", "net4+ref": "Net4 + ref"}
+ALL_MODELS = (IMAGE_ONLY, *VARIANTS, *(v + REFERENCE_SUFFIX for v in VARIANTS))
+# Per model and fold: train accuracy of the chosen epoch, the test subjects' metrics against
+# the training labels ("val_" kept for the CLI's columns: the held-out figures), against
+# the truth, and the share of look-acceptable-but-force-bad test frames rejected.
+METRICS = ("train_accuracy", "val_accuracy", "val_balanced_accuracy", "val_roc_auc", "val_f1", "val_ece",
+           "truth_accuracy", "truth_balanced_accuracy", "force_only_bad_rejected")
 # Deng et al. 2021 (Sec. IV): the image-only VGG-16 classifier and the full model.
 # Their split is not stated (validation above training suggests shared subjects).
 PAPER = {IMAGE_ONLY: {"train_accuracy": 0.9689, "val_accuracy": 0.9561},
@@ -58,17 +72,28 @@ def _tagged(job, tag: str):
         yield event
 
 
-def _row(run: int, seed: int, held_out: str, model: str, result) -> dict:
-    last = result.last_metrics
-    row = {"run": run, "seed": seed, "val_subject": held_out, "model": model}
-    row.update({m: float(last.get(m, math.nan)) for m in METRICS})
+def _row(run, seed, split, model: str, result, chosen_on: str = "validation") -> dict:
+    """One model of one fold: its test figures (or, for the leaky random split, its validation's)."""
+    rep = result.test_report or result.report
+    truth = rep.get("vs_truth", {})
+    trap = rep.get("force_only_bad", {})
+    best = result.best_metrics or {}
+    row = {"run": run, "seed": seed, "val_subject": ",".join(split.test_subjects) or "random frames",
+           "val_subjects": ",".join(split.val_subjects), "model": model, "best_epoch": int(result.best_epoch),
+           "n_test": int(rep.get("n", 0)), "n_force_only_bad": int(trap.get("n", 0)), "chosen_on": chosen_on}
+    values = {"train_accuracy": best.get("train_accuracy"), "val_accuracy": rep.get("accuracy"),
+              "val_balanced_accuracy": rep.get("balanced_accuracy"), "val_roc_auc": rep.get("roc_auc"),
+              "val_f1": rep.get("f1"), "val_ece": rep.get("ece"), "truth_accuracy": truth.get("accuracy"),
+              "truth_balanced_accuracy": truth.get("balanced_accuracy"),
+              "force_only_bad_rejected": trap.get("rejected")}
+    row.update({m: math.nan if values[m] is None else float(values[m]) for m in METRICS})
     return row
 
 
 def summarize(rows: list[dict]) -> dict:
     out: dict = {}
-    for model in [IMAGE_ONLY, *VARIANTS]:
-        mine = [r for r in rows if r["model"] == model]
+    for model in ALL_MODELS:
+        mine = [r for r in rows if r["model"] == model and r.get("chosen_on") != "random"]
         if not mine:
             continue
         out[model] = {}
@@ -86,8 +111,9 @@ def _pm(cell: dict) -> str:
 
 def markdown_table(summary: dict) -> str:
     lines = [
-        "| model | inputs | train accuracy | val accuracy | val balanced acc. | val ROC-AUC | val F1 | val ECE | paper train | paper val |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| model | inputs | train accuracy | test accuracy | test balanced acc. | test ROC-AUC | test F1 | test ECE "
+        "| accuracy vs truth | balanced acc. vs truth | look-ok force-bad rejected | paper train | paper val |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for model, cells in summary.items():
         paper = PAPER.get(model, {})
@@ -102,57 +128,99 @@ def chart(summary: dict, path: Path, title: str) -> Path:
     models = list(summary)
     series = {
         "train": ([summary[m]["train_accuracy"]["mean"] for m in models], [summary[m]["train_accuracy"]["std"] for m in models]),
-        "validation (held-out subject)": ([summary[m]["val_accuracy"]["mean"] for m in models],
-                                          [summary[m]["val_accuracy"]["std"] for m in models]),
+        "test (held-out subjects)": ([summary[m]["val_accuracy"]["mean"] for m in models],
+                                     [summary[m]["val_accuracy"]["std"] for m in models]),
     }
     refs = {
         "train": [PAPER.get(m, {}).get("train_accuracy") for m in models],
-        "validation (held-out subject)": [PAPER.get(m, {}).get("val_accuracy") for m in models],
+        "test (held-out subjects)": [PAPER.get(m, {}).get("val_accuracy") for m in models],
     }
     return bar_chart([MODEL_TITLES[m] for m in models], series, path, title=title, references=refs,
                      reference_label="paper (its own split)")
 
 
-def ablate(base: TrainConfig, runs: int = 5, variants=VARIANTS, stop=None, prepared=None, opener=None):
-    """A generator of Progress; returns (and attaches to ``done``) an :class:`AblationResult`."""
+def _parse_variant(name: str) -> tuple[str, bool]:
+    base = name[: -len(REFERENCE_SUFFIX)] if name.endswith(REFERENCE_SUFFIX) else name
+    if base not in VARIANTS:
+        raise ConfigError(f"unknown variant {name!r}: choose from {', '.join(ALL_MODELS[1:])}")
+    return base, name.endswith(REFERENCE_SUFFIX)
+
+
+def make_folds(subjects, scheme: str = "kfold", folds: int = 5, seed: int = 0) -> list:
+    """The per-subject folds: train / validation (checkpoint choice) / test subjects."""
+    n = len(set(np.asarray(subjects, dtype=object).tolist()))
+    if scheme not in SCHEMES:
+        raise ConfigError(f"unknown scheme {scheme!r}: choose one of {', '.join(SCHEMES)}")
+    if n < 3:
+        raise ConfigError(f"the ablation needs at least 3 subjects (train, validation, test); the data have {n}")
+    if scheme == "kfold":
+        return kfold_with_validation(subjects, min(int(folds), n), seed=seed)
+    out = []
+    names = sorted(set(np.asarray(subjects, dtype=object).tolist()))
+    for i, held in enumerate(leave_one_subject_out(subjects)):
+        test = held.val_subjects[0]
+        rest = [x for x in names if x != test]
+        out.append(subject_split(subjects, (rest[i % len(rest)],), (test,)))
+    return out
+
+
+def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=None, prepared=None, opener=None,
+           scheme: str = "kfold", folds: int = 5, random_split: bool = False):
+    """A generator of Progress; returns (and attaches to ``done``) an :class:`AblationResult`.
+
+    ``runs``: how many of the folds to run (default all); ``variants`` may include
+    "net2+ref" / "net4+ref" (the causal force reference as an extra input).
+    """
     if not base.out:
         raise ConfigError("the ablation needs an output folder (--out DIR)")
-    if runs < 1:
+    if runs is not None and runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
-    unknown = [v for v in variants if v not in VARIANTS]
-    if unknown:
-        raise ConfigError(f"unknown variant(s) {unknown}: choose from {', '.join(VARIANTS)}")
-    base = base.replace(split="subject", resume=None, init_from=None).validated()
+    parsed = [(v, *_parse_variant(v)) for v in variants]
+    base = base.replace(split="subject", resume=None, init_from=None, force_reference=False).validated()
     out = Path(base.out)
     if (out / "ablation.csv").exists():
         raise ConfigError(f"{out} already holds an ablation (ablation.csv): choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     if prepared is None:
         prepared = yield from prepare_data(base, opener=opener)
-    folds = leave_one_subject_out(prepared.frames.subject)
+    splits = make_folds(prepared.frames.subject, scheme, folds, base.seed)
+    splits = splits[: runs or len(splits)]
     rows: list[dict] = []
-    for r in range(runs):
-        held = folds[r % len(folds)].val_subjects[0]
-        seed = base.seed + r
-        run_dir = out / f"run-{r + 1:02d}"
-        common = {"split": "subject", "val_subject": held, "seed": seed}
+    plan = [(r + 1, split, "validation") for r, split in enumerate(splits)]
+    if random_split:
+        plan.append(("random", None, "random"))
+    for run, split, chosen_on in plan:
+        seed = base.seed + (run if isinstance(run, int) else 0)
+        run_dir = out / (f"run-{run:02d}" if isinstance(run, int) else "run-random")
+        if split is None:  # the leaky random frame split: validation frames of the training subjects
+            common = {"split": "random", "val_subject": None, "test_subjects": None, "seed": seed}
+            from usdemo.model.splits import random_frames
+
+            split = random_frames(len(prepared.frames), base.val_fraction, seed)
+        else:
+            common = {"split": "subject", "val_subject": ",".join(split.val_subjects),
+                      "test_subjects": ",".join(split.test_subjects), "seed": seed}
+        tag = f"run {run}/{len(splits)}" if isinstance(run, int) else "random split (leaky)"
         init = None
         if base.warm_epochs:
             cfg = base.replace(variant=IMAGE_ONLY, epochs=0, warm_start_epochs=base.warm_epochs,
                                out=str(run_dir / IMAGE_ONLY), **common)
-            result = yield from _tagged(fit(cfg, stop, prepared), f"run {r + 1}/{runs} {IMAGE_ONLY}")
+            result = yield from _tagged(fit(cfg, stop, prepared), f"{tag} {IMAGE_ONLY}")
             if result.stopped:
                 return (yield from _stopped(out, rows))
-            rows.append(_row(r + 1, seed, held, IMAGE_ONLY, result))
-            init = result.last
-        for variant in variants:
-            cfg = base.replace(variant=variant, warm_start_epochs=0, init_from=init, out=str(run_dir / variant), **common)
-            result = yield from _tagged(fit(cfg, stop, prepared), f"run {r + 1}/{runs} {variant}")
+            rows.append(_row(run, seed, split, IMAGE_ONLY, result, chosen_on))
+            init = result.best
+        for name, variant, reference in parsed:
+            if chosen_on == "random" and reference:
+                continue
+            cfg = base.replace(variant=variant, warm_start_epochs=0, init_from=init, force_reference=reference,
+                               out=str(run_dir / name), **common)
+            result = yield from _tagged(fit(cfg, stop, prepared), f"{tag} {name}")
             if result.stopped:
                 return (yield from _stopped(out, rows))
-            rows.append(_row(r + 1, seed, held, variant, result))
-            _write(out, rows, base, runs)
-    result = _write(out, rows, base, runs, with_chart=True)
+            rows.append(_row(run, seed, split, name, result, chosen_on))
+            _write(out, rows, base, len(splits), scheme)
+    result = _write(out, rows, base, len(splits), scheme, with_chart=True)
     yield Progress("done", message="ablation finished", result=result)
     return result
 
@@ -164,21 +232,27 @@ def _stopped(out: Path, rows: list[dict]):
     return result
 
 
-def _write(out: Path, rows: list[dict], base: TrainConfig, runs: int, with_chart: bool = False) -> AblationResult:
+ROW_FIELDS = ["run", "seed", "val_subject", "val_subjects", "model", "best_epoch", "n_test", "n_force_only_bad",
+              "chosen_on", *METRICS]
+
+
+def _write(out: Path, rows: list[dict], base: TrainConfig, runs: int, scheme: str = "kfold",
+           with_chart: bool = False) -> AblationResult:
     """Rewrite the outputs after every model, so an interrupted ablation keeps what it did."""
     with (out / "ablation.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["run", "seed", "val_subject", "model", *METRICS])
+        writer = csv.DictWriter(fh, fieldnames=ROW_FIELDS)
         writer.writeheader()
         writer.writerows(rows)
     summary = summarize(rows)
     table = markdown_table(summary)
     (out / "ablation.md").write_text(table + "\n")
     (out / "ablation.json").write_text(json.dumps(jsonable(
-        {"runs": runs, "split": "leave-one-subject-out", "leaky": False, "config": base.to_dict(),
+        {"runs": runs, "split": {"kfold": "grouped k-fold by subject", "loso": "leave-one-subject-out"}[scheme],
+         "leaky": False, "leaky_rows": "chosen_on == 'random'", "config": base.to_dict(),
          "rows": rows, "summary": summary}), indent=2))
     png = None
     if with_chart and summary:
         size = base.input_size
-        title = f"Ablation on {base.backbone} {size}x{size}: mean +- std over {runs} run(s)"
+        title = f"Ablation on {base.backbone} {size}x{size}: mean +- std over {runs} fold(s)"
         png = str(chart(summary, out / "ablation.png", title))
     return AblationResult(str(out), rows, summary, table, png)

@@ -27,9 +27,11 @@ class TrainConfig:
     dropout: float = 0.5
     pretrained: str | None = None  # torchvision VGG weights file (local path; nothing is downloaded)
     init_from: str | None = None  # an image-only checkpoint to start the joint stage from
-    labels: str = "auto"  # merged annotations if present, else the phantom's truth
+    labels: str = "auto"  # the annotators' merged votes if present, else the phantom's truth
     split: str = "subject"
-    val_subject: str | None = None
+    val_subject: str | None = None  # one subject, or several comma-separated: choose the checkpoint
+    test_subjects: str | None = None  # comma-separated subjects held out and reported once, at the end
+    force_reference: bool = False  # add Fz / the recording's causal force reference as a force input
     val_fraction: float = 0.2  # random split only
     device: str = "auto"
     seed: int = 0

@@ -17,6 +17,36 @@ import numpy as np
 from usdemo.errors import ConfigError, RecordingError
 
 LABEL_SOURCES = ("auto", "merged", "sim")
+# The causal per-recording force reference (docs/model.md, "Force reference"): the median
+# Fz over REFERENCE_S seconds that start REFERENCE_DELAY_S after the first stable contact
+# (Fz above CONTACT_N for STABLE_S). Only the session's first seconds are read: a
+# statistic of the whole session would leak the labels through how long the
+# sonographer held good views.
+CONTACT_N = 1.0
+STABLE_S = 0.5
+REFERENCE_DELAY_S = 1.0
+REFERENCE_S = 2.0
+
+
+def force_reference(t_ns: np.ndarray, fz: np.ndarray) -> float:
+    """The recording's force reference in N, or NaN where the probe never settled."""
+    t = (np.asarray(t_ns, dtype=np.float64) - float(t_ns[0])) / 1e9 if len(t_ns) else np.zeros(0)
+    fz = np.asarray(fz, dtype=np.float64)
+    touching = fz > CONTACT_N
+    start = None
+    run_start = None
+    for i, on in enumerate(touching):
+        if on and run_start is None:
+            run_start = t[i]
+        elif not on:
+            run_start = None
+        if run_start is not None and t[i] - run_start >= STABLE_S:
+            start = run_start
+            break
+    if start is None:
+        return float("nan")
+    window = (t >= start + REFERENCE_DELAY_S) & (t < start + REFERENCE_DELAY_S + REFERENCE_S)
+    return float(np.median(fz[window])) if np.any(window) else float("nan")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,6 +58,7 @@ class SourceInfo:
     subject: str
     n_frames: int
     label_source: str  # "merged" or "sim"
+    reference_n: float = float("nan")  # causal force reference (force_reference)
 
 
 @dataclasses.dataclass
@@ -38,18 +69,46 @@ class LabelledFrames:
     source: np.ndarray  # (N,) int32
     frame: np.ndarray  # (N,) int64
     pose: np.ndarray  # (N, 4) float32, w >= 0
-    wrench: np.ndarray  # (N, 6) float32
-    label: np.ndarray  # (N,) int64 in {0, 1}
+    wrench: np.ndarray  # (N, 6) float32; (N, 7) with the relative force Fz / reference appended
+    label: np.ndarray  # (N,) int64 in {0, 1}: what the model learns from
+    truth: np.ndarray | None = None  # (N,) int64 phantom truth label, -1 where not simulated
+    q_image: np.ndarray | None = None  # (N,) float32 the part of q* the image shows, NaN where not simulated
 
     def __post_init__(self):
         n = len(self.source)
         self.source = np.asarray(self.source, dtype=np.int32)
         self.frame = np.asarray(self.frame, dtype=np.int64)
         self.pose = canonical_quaternions(np.asarray(self.pose, dtype=np.float32).reshape(n, 4))
-        self.wrench = np.asarray(self.wrench, dtype=np.float32).reshape(n, 6)
+        self.wrench = np.asarray(self.wrench, dtype=np.float32).reshape(n, -1)
         self.label = np.asarray(self.label, dtype=np.int64)
-        if not (len(self.frame) == len(self.label) == n):
+        self.truth = np.full(n, -1, np.int64) if self.truth is None else np.asarray(self.truth, dtype=np.int64)
+        self.q_image = (np.full(n, np.nan, np.float32) if self.q_image is None
+                        else np.asarray(self.q_image, dtype=np.float32))
+        if not (len(self.frame) == len(self.label) == len(self.truth) == len(self.q_image) == n):
             raise ValueError("LabelledFrames columns differ in length")
+
+    def subset(self, rows) -> LabelledFrames:
+        """The rows ``rows`` (sources kept as they are)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        return LabelledFrames(self.sources, self.source[rows], self.frame[rows], self.pose[rows], self.wrench[rows],
+                              self.label[rows], self.truth[rows], self.q_image[rows])
+
+    def with_force_reference(self) -> LabelledFrames:
+        """A copy whose wrench has a 7th column: Fz over the recording's force reference.
+
+        Where a recording has no reference (the probe never settled) the column is 1.
+        """
+        if self.wrench.shape[1] != 6:
+            return self
+        ref = np.array([s.reference_n for s in self.sources], dtype=np.float64)[self.source]
+        ratio = np.where(np.isfinite(ref) & (ref > 0), self.wrench[:, 2] / np.where(ref > 0, ref, 1.0), 1.0)
+        wrench = np.column_stack([self.wrench, ratio.astype(np.float32)])
+        return dataclasses.replace(self, wrench=wrench)
+
+    @property
+    def force_only_bad(self) -> np.ndarray:
+        """Frames that look acceptable (the image's part of q* >= 0.5) but are bad by the truth."""
+        return (self.q_image >= 0.5) & (self.truth == 0)
 
     def __len__(self) -> int:
         return len(self.source)
@@ -101,7 +160,7 @@ class Normalization:
         if len(pose) == 0:
             raise ConfigError("the training split has no samples: check the labels and the split")
         pose = canonical_quaternions(np.asarray(pose, dtype=np.float64).reshape(-1, 4))
-        wrench = np.asarray(wrench, dtype=np.float64).reshape(-1, 6)
+        wrench = np.asarray(wrench, dtype=np.float64).reshape(len(pose), -1)
         return cls(
             tuple(float(v) for v in pose.mean(0)),
             tuple(float(v) for v in np.maximum(pose.std(0), cls.MIN_STD["pose"])),
@@ -159,6 +218,13 @@ def _merged_labels(path: Path, session_id: str, study: Path | None) -> np.ndarra
     return np.asarray(load_merged_labels(path, study))
 
 
+def _sim_frame_truth(rec, name: str) -> np.ndarray | None:
+    video = (rec.sim_truth() or {}).get("video")
+    if isinstance(video, dict) and name in video:
+        return np.asarray(video[name])
+    return None
+
+
 def _sim_labels(rec) -> np.ndarray | None:
     truth = rec.sim_truth()
     if not truth:
@@ -196,12 +262,20 @@ def samples_of_recording(rec, path: Path, labels: str = "auto", study: Path | No
     index = np.asarray(fs.index, dtype=np.int64)
     y = np.asarray(values)[index].astype(np.int64)
     keep = np.asarray(fs.valid, dtype=bool) & ((y == 0) | (y == 1))
-    info = SourceInfo(str(path), str(rec.session_id), str(rec.subject), int(rec.n_frames), label_source)
+    wrench = np.asarray(fs.wrench, dtype=np.float32)
+    reference = force_reference(np.asarray(fs.t_ns)[fs.force_valid], wrench[np.asarray(fs.force_valid, bool), 2])
+    info = SourceInfo(str(path), str(rec.session_id), str(rec.subject), int(rec.n_frames), label_source, reference)
+    truth = _sim_frame_truth(rec, "label")
+    q_image = _sim_frame_truth(rec, "q_image")
     columns = {
         "frame": index[keep],
         "pose": np.asarray(fs.quat, dtype=np.float32)[keep],
-        "wrench": np.asarray(fs.wrench, dtype=np.float32)[keep],
+        "wrench": wrench[keep],
         "label": y[keep],
+        "truth": (np.asarray(truth)[index].astype(np.int64) if truth is not None and len(truth) >= rec.n_frames
+                  else np.full(len(index), -1, np.int64))[keep],
+        "q_image": (np.asarray(q_image)[index].astype(np.float32) if q_image is not None and len(q_image) >= rec.n_frames
+                    else np.full(len(index), np.nan, np.float32))[keep],
     }
     return info, columns
 

@@ -12,6 +12,24 @@ from usdemo.model.metrics import report
 from usdemo.model.progress import Progress
 
 
+def scored_report(frames, rows, p_good, threshold: float = 0.5) -> dict:
+    """Metrics of predictions on ``rows``: against the training labels (the annotators'
+    merged votes, or the truth), against the phantom's truth where there is one
+    (``vs_truth``), and the share of the frames that look acceptable but are bad by
+    force that the model rejects (``force_only_bad``)."""
+    rows, p_good = np.asarray(rows), np.asarray(p_good, dtype=np.float64)
+    out = report(frames.label[rows], p_good, frames.subject[rows], threshold)
+    truth = frames.truth[rows]
+    known = truth >= 0
+    if known.any():
+        out["vs_truth"] = report(truth[known], p_good[known], None, threshold)
+        trap = frames.force_only_bad[rows]
+        out["force_only_bad"] = {"n": int(trap.sum()),
+                                 "rejected": float(np.mean(p_good[trap] < threshold)) if trap.any() else float("nan"),
+                                 "share_of_frames": float(trap.mean())}
+    return out
+
+
 def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch_size: int = 64,
              num_workers: int | None = None, cache: str = "auto", stop=None, opener=None):
     """A generator of Progress; returns (and attaches to the ``done`` event) the report:
@@ -24,6 +42,8 @@ def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch
     cfg = TrainConfig(data=list(data), labels=labels, backbone=arch["backbone"], image_size=arch["image_size"],
                       cache=cache, num_workers=num_workers, device=device)
     prepared = yield from prepare_data(cfg, opener=opener)
+    if ckpt.get("config", {}).get("force_reference"):
+        prepared = prepared.with_force_reference()
     frames = prepared.frames
     torch_device = select_device(device)
     model.to(torch_device)
@@ -36,7 +56,7 @@ def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch
         yield Progress("stopped", "eval", message="evaluation stopped")
         return None
     rows, p_good = scored
-    out = report(frames.label[rows], p_good, frames.subject[rows])
+    out = scored_report(frames, rows, p_good)
     trained_on = set(ckpt.get("split", {}).get("train_subjects", []))
     seen = sorted(trained_on & set(frames.subjects()))
     out.update({

@@ -144,8 +144,10 @@ class _Inputs(nn.Module):
         self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
         self.register_buffer("pose_mean", torch.zeros(POSE_DIM))
         self.register_buffer("pose_std", torch.ones(POSE_DIM))
-        self.register_buffer("wrench_mean", torch.zeros(WRENCH_DIM))
-        self.register_buffer("wrench_std", torch.ones(WRENCH_DIM))
+        # A model with the force reference takes one more force input (docs/model.md).
+        self.wrench_dim = len(normalization.wrench_mean) if normalization is not None else WRENCH_DIM
+        self.register_buffer("wrench_mean", torch.zeros(self.wrench_dim))
+        self.register_buffer("wrench_std", torch.ones(self.wrench_dim))
         if normalization is not None:
             self.set_normalization(normalization)
 
@@ -198,15 +200,16 @@ class QualityNet(nn.Module):
         self.variant = variant
         self.inputs = _Inputs(normalization)
         self.encoder = ImageEncoder(backbone(backbone_name), dropout, image_size)
+        wrench_dim = self.inputs.wrench_dim
         if variant == "net1":
             self.pose_mlp = mlp(POSE_DIM)
         elif variant == "net2":
-            self.force_mlp = mlp(WRENCH_DIM)
+            self.force_mlp = mlp(wrench_dim)
         elif variant == "net3":
             self.pose_mlp = mlp(POSE_DIM)
-            self.force_mlp = mlp(WRENCH_DIM)
+            self.force_mlp = mlp(wrench_dim)
         else:
-            self.pose_force_mlp = mlp(POSE_DIM + WRENCH_DIM)
+            self.pose_force_mlp = mlp(POSE_DIM + wrench_dim)
         branches = 3 if variant == "net3" else 2
         self.head = _classifier_head(branches * EMBED_DIM, dropout)
 

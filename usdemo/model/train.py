@@ -39,7 +39,7 @@ from usdemo.model.engine import (
     train_one_epoch,
 )
 from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload
-from usdemo.model.metrics import classification_metrics, jsonable, report
+from usdemo.model.metrics import classification_metrics, jsonable
 from usdemo.model.network import IMAGE_ONLY, build_model, load_pretrained_features
 from usdemo.model.progress import Progress
 from usdemo.model.splits import Split, make_split
@@ -61,6 +61,10 @@ class PreparedData:
     def dataset(self, rows) -> QualityDataset:
         return QualityDataset(self.frames, rows, self.store, self.cache)
 
+    def with_force_reference(self) -> PreparedData:
+        """The same samples and pixels, the wrench extended by Fz / force reference."""
+        return PreparedData(self.frames.with_force_reference(), self.store, self.cache)
+
 
 @dataclasses.dataclass
 class FitResult:
@@ -73,6 +77,8 @@ class FitResult:
     split: dict
     stopped: bool = False
     last_metrics: dict = dataclasses.field(default_factory=dict)
+    test_report: dict = dataclasses.field(default_factory=dict)  # the held-out test subjects, scored once
+    test_scores: tuple | None = None  # (rows, p_good) of the test set
 
 
 def prepare_data(cfg: TrainConfig, frames: LabelledFrames | None = None, opener=None):
@@ -289,16 +295,24 @@ def _start_stage(cfg, si, stage, variant, norm, warm_state, device, settings, re
 
 
 def _final_report(folder: _RunFolder, data, split, settings, cfg, device):
-    """The best model scored on the whole validation set, by the main process alone."""
-    if folder.best is None or not len(split.val):
-        return {}
+    """The chosen (best.pt) model scored on the validation set and, once, on the test
+    set, by the main process alone. Returns (report, test scores)."""
+    from usdemo.model.evaluate import scored_report
+
+    if folder.best is None or not (len(split.val) or len(split.test)):
+        return {}, None
     final = model_from_checkpoint(load_checkpoint(folder.best), folder.best).to(device)
-    _, scored = yield from _validate(final, data, split, settings, distributed.DistContext(), cfg, None)
-    rows, p_good = scored
-    result = report(data.frames.label[rows], p_good, data.frames.subject[rows])
+    result, test_scores = {}, None
+    if len(split.val):
+        _, scored = yield from _validate(final, data, split, settings, distributed.DistContext(), cfg, None)
+        result = scored_report(data.frames, *scored)
+    if len(split.test):
+        test_split = dataclasses.replace(split, val=split.test)
+        _, test_scores = yield from _validate(final, data, test_split, settings, distributed.DistContext(), cfg, None)
+        result["test"] = scored_report(data.frames, *test_scores)
     result["leaky"] = split.leaky
     folder.write_report(result)
-    return result
+    return result, test_scores
 
 
 def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, opener=None):
@@ -318,8 +332,10 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
         data = prepared if prepared is not None else (yield from prepare_data(cfg, opener=opener))
         if data.store.size != cfg.input_size:
             raise ConfigError(f"the prepared frames are {data.store.size}px, the model needs {cfg.input_size}px")
+        if cfg.force_reference:
+            data = data.with_force_reference()
         frames = data.frames
-        split = make_split(frames.subject, cfg.split, cfg.val_subject, cfg.val_fraction, cfg.seed)
+        split = make_split(frames.subject, cfg.split, cfg.val_subject, cfg.val_fraction, cfg.seed, cfg.test_subjects)
         split_info = split.describe(frames.subject)
         if resume_ckpt is not None and resume_ckpt.get("data_fingerprint") != frames.fingerprint():
             raise CheckpointError(f"{cfg.resume} was trained on other data or labels: resume needs the same DATA")
@@ -391,12 +407,14 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 yield Progress("epoch", stage, epoch + 1, n_epochs, loss=summary["loss"], metrics=last_row)
             if stage == "warm":
                 warm_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        result_report = (yield from _final_report(folder, data, split, settings, cfg, device)) if ctx.is_main else {}
+        result_report, test_scores = ((yield from _final_report(folder, data, split, settings, cfg, device))
+                                      if ctx.is_main else ({}, None))
         ctx.barrier()
         if folder.best is None and cfg.out and (Path(cfg.out) / "best.pt").exists():
             folder.best = str(Path(cfg.out) / "best.pt")  # written by rank 0
         result = FitResult(cfg.out, folder.best, folder.last, int(best["global_epoch"]) if best else -1,
-                           best or {}, result_report, split_info, last_metrics=last_row)
+                           best or {}, result_report, split_info, last_metrics=last_row,
+                           test_report=result_report.get("test", {}), test_scores=test_scores)
         yield Progress("done", message="training finished", metrics=best or {}, result=result)
         return result
     finally:
