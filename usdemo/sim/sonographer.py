@@ -207,7 +207,7 @@ class _Planner:
         r, t0 = self.rng, self.t
         end = self.t + duration
         # At most one lapse per hold: too soft, too hard, a sideways push or a rocked face.
-        lapse = r.choice(["none", "soft", "hard", "push", "rock"], p=[0.40, 0.17, 0.19, 0.14, 0.10])
+        lapse = r.choice(["none", "soft", "hard", "push", "rock"], p=[0.30, 0.20, 0.22, 0.16, 0.12])
         lapse_step = int(r.integers(0, max(1, int(duration / 1.0))))
         k = 0
         while end - self.t > 0.3:
