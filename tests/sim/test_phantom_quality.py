@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from usdemo.sim import QUALITY_THRESHOLD, geodesic_angle_deg, make_subject, make_subjects
-from usdemo.sim.quality import SENSOR_TO_TIP_M, label, quality, quality_terms
+from usdemo.sim.quality import APERTURE_HALF_M, SENSOR_TO_TIP_M, label, quality, quality_terms
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,8 @@ def test_force_matters_same_pose_bad_outside_the_window():
         assert label(s, q, _wrench(lo - 1.0), o) == 0  # too soft
         assert label(s, q, _wrench(hi + 1.0), o) == 0  # too hard
         assert label(s, q, _wrench(0.5 * (lo + hi), fx=s.max_shear_n + 1.0), o) == 0  # pushed sideways
-        assert label(s, q, _wrench(0.5 * (lo + hi), contact_moment=0.08), o) == 0  # face rocked
+        lift = 0.5 * (lo + hi) * APERTURE_HALF_M / 3.0  # the moment that unloads one end of the face
+        assert label(s, q, _wrench(0.5 * (lo + hi), contact_moment=lift), o) == 0  # face rocked
         assert label(s, q, _wrench(lo + 0.8), o) == 1 and label(s, q, _wrench(hi - 0.8), o) == 1
 
 

@@ -28,8 +28,10 @@ def test_subjects_differ_in_anatomy_view_and_force_window():
 def test_values_stay_in_plausible_ranges():
     for s in make_subjects(8, seed=3):
         lo, hi = s.force_window_n
-        assert 4.0 <= lo < hi <= 15.0
-        assert 70.0 <= s.target_depth_mm <= 95.0
+        assert 1.5 <= lo < hi <= 30.0
+        c_lo, c_hi = s.compression_window
+        assert 0.07 < c_lo < c_hi < 0.32
+        assert s.target_depth_mm > s.skin_mm + s.soft_layers_mm + 30.0
         q = np.asarray(s.best_quat_wxyz)
         assert q[0] > 0 and abs(np.linalg.norm(q) - 1) < 1e-12
         tilt = np.degrees(np.arccos(s.best_rotation.apply([0, 0, 1])[2]))
@@ -66,3 +68,24 @@ def test_bad_subject_index_is_a_config_error(bad):
 def test_bad_subject_count_is_a_config_error():
     with pytest.raises(ConfigError, match="number of subjects"):
         make_subjects(0)
+
+
+def test_24_habitus_presets_then_a_seeded_generator():
+    from usdemo.sim.subject import SUBJECT_PRESETS
+
+    assert len(SUBJECT_PRESETS) >= 24
+    subjects = make_subjects(30)
+    assert {s.habitus for s in subjects[:24]} >= {"lean", "average", "overweight", "obese", "athletic", "elderly"}
+    layers = [s.soft_layers_mm for s in subjects[:24]]
+    assert max(layers) > 1.8 * min(layers)  # habitus varies, and so does the force the window needs
+    assert make_subject(27, seed=4) == make_subject(27, seed=4) != make_subject(27, seed=5)
+
+
+def test_the_force_window_follows_from_the_layers():
+    from usdemo.sim.subject import compression_ratio, force_for_compression
+
+    for s in make_subjects(24):
+        lo, hi = s.force_window_n
+        assert compression_ratio(s, lo) == pytest.approx(s.compression_window[0], rel=1e-6)
+        assert compression_ratio(s, hi) == pytest.approx(s.compression_window[1], rel=1e-6)
+        assert force_for_compression(s, compression_ratio(s, 7.0)) == pytest.approx(7.0, rel=1e-6)

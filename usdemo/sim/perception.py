@@ -9,6 +9,8 @@ force is the wrench she applies.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -18,10 +20,10 @@ from usdemo.sim.frames import wxyz_from_rotation
 from usdemo.sim.subject import best_view_rotation
 
 EYE_SIZE = 96  # pixels of the frame she judges (a glance, not a measurement)
-SINUS_MM = (28.0, 8.0)  # semi-axes of the bright sinus she looks for (long, across)
-RING_MM = (44.0, 19.0)  # ... and of the parenchyma around it
-PELVIS_GAIN = 0.1  # weight of the dark pelvis line (grey levels) in the score
-CENTRE_MM = 35.0  # she wants the kidney near the middle of the sector
+BLUR_PX = 1.5  # she judges the shapes, not the speckle
+TEMPLATE_MM = (55.0, 32.0)  # half width and half height of the remembered view around the kidney
+LATERAL_SLACK_MM = 12.0  # how far off the middle she still accepts the kidney
+ATLAS_SEED = 777  # the textbook subject's population: not any scanned subject
 THICKNESS_ERROR = 0.08  # relative error of reading the layer thickness off the screen
 
 
@@ -35,34 +37,43 @@ def population_prior() -> Rotation:
     return best_view_rotation((0.0, 0.0), centre, long_axis)
 
 
-def _ellipse(a_mm: float, b_mm: float, mm: float, r: int) -> np.ndarray:
-    y, x = np.mgrid[-r:r + 1, -r:r + 1] * mm
-    return ((x / a_mm) ** 2 + (y / b_mm) ** 2 <= 1.0).astype(np.float32)
+@functools.lru_cache(maxsize=2)
+def textbook_view(size: int = EYE_SIZE) -> np.ndarray:
+    """Her memory of a long-axis kidney view: another person's kidney (the textbook
+    subject, population ATLAS_SEED) at its best view, blurred, cropped around the organ."""
+    from usdemo.sim.phantom import Phantom
+    from usdemo.sim.subject import force_for_compression, make_subject
+
+    atlas = make_subject(1, seed=ATLAS_SEED)
+    fz = force_for_compression(atlas, float(np.mean(atlas.compression_window)))
+    image = Phantom(atlas, seed=ATLAS_SEED, max_render_px=size).render(
+        atlas.best_quat_wxyz, [0.0, 0.0, fz, 0.0, 0.0, 0.0], atlas.best_offset_mm, size=(size, size))
+    geo = display.sector(size, size)
+    g = _blurred(image)
+    row = int(round((atlas.target_depth_mm - geo.z0_mm) / geo.mm_per_px))
+    hr, hc = int(TEMPLATE_MM[1] / geo.mm_per_px), int(TEMPLATE_MM[0] / geo.mm_per_px)
+    c = size // 2
+    return np.ascontiguousarray(g[row - hr: row + hr, c - hc: c + hc])
+
+
+def _blurred(image: np.ndarray) -> np.ndarray:
+    return cv2.GaussianBlur(image[..., 0].astype(np.float32), (0, 0), BLUR_PX)
 
 
 class Eyes:
     """Scores how much a frame looks like a long-axis view of the kidney (pixels only).
 
-    A matched filter for what a sonographer looks for: a long, level, bright renal
-    sinus (SINUS_MM semi-axes) inside a darker parenchyma ring (RING_MM), near the
-    middle of the sector. A section through the long axis shows the sinus long and
-    level; tilting out of plane shrinks it, turning about the beam shortens it,
-    rocking in plane tilts it and moves it sideways.
+    She compares what she sees with her memory of a textbook long-axis view
+    (:func:`textbook_view`): the best normalised correlation of the blurred frame with
+    it, over any depth (people differ in how deep the kidney lies) and a small lateral
+    slack (LATERAL_SLACK_MM) around the middle of the sector. The textbook kidney is
+    not the subject's: its best view is never the one she is looking for.
     """
 
     def __init__(self, phantom):
         self.phantom = phantom
-        geo = display.sector(EYE_SIZE, EYE_SIZE)
-        depth, mask = np.asarray(geo.depth), np.asarray(geo.mask).astype(bool)
-        self._valid = mask & (depth > 30.0) & (depth < 140.0)
-        mm = float(geo.mm_per_px)
-        r = int(np.ceil(RING_MM[0] / mm)) + 1
-        inner, outer = _ellipse(*SINUS_MM, mm, r), _ellipse(*RING_MM, mm, r)
-        ring = outer - inner
-        self._kernel = inner / inner.sum() - ring / ring.sum()
-        self._inner = inner / inner.sum()
-        x = np.broadcast_to(np.asarray(geo.x), (EYE_SIZE, EYE_SIZE))
-        self._centre_weight = np.where(self._valid, np.exp(-0.5 * (x / CENTRE_MM) ** 2), 0.0).astype(np.float32)
+        self.template = textbook_view(EYE_SIZE)
+        self._slack = int(LATERAL_SLACK_MM / display.sector(EYE_SIZE, EYE_SIZE).mm_per_px)
         self.looks = 0
 
     def frame(self, rotvec, wrench, offset, t: float, frame_index: int) -> np.ndarray:
@@ -70,16 +81,9 @@ class Eyes:
         return self.phantom.render(q, wrench, offset, size=(EYE_SIZE, EYE_SIZE), frame_index=frame_index, time_s=t)
 
     def score_image(self, image: np.ndarray) -> float:
-        # A grey closing first: the thin dark pelvis inside the sinus belongs to the view.
-        raw = cv2.GaussianBlur(image[..., 0], (0, 0), 0.7)
-        closed = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-        gray = closed.astype(np.float32)
-        response = cv2.filter2D(gray, -1, self._kernel, borderType=cv2.BORDER_CONSTANT) * self._centre_weight
-        # The dark pelvis line inside the sinus (what the closing filled in) marks the
-        # long axis through the hilum: the textbook sign of the right view.
-        pelvis = cv2.filter2D(gray - raw.astype(np.float32), -1, self._inner, borderType=cv2.BORDER_CONSTANT)
-        k = np.unravel_index(int(np.argmax(response)), response.shape)
-        return float(max(response[k], 0.0) * (1.0 + PELVIS_GAIN * pelvis[k]))
+        match = cv2.matchTemplate(_blurred(image), self.template, cv2.TM_CCOEFF_NORMED)
+        c = match.shape[1] // 2
+        return float(max(match[:, max(0, c - self._slack): c + self._slack + 1].max(), 0.0))
 
     def look(self, rotvec, wrench, offset, t: float, frame_index: int) -> float:
         self.looks += 1

@@ -35,6 +35,10 @@ LIGHT_CONTACT_N = 1.5  # the touch at which she reads the layers
 EXPLORE_SIGMA_DEG = (7.0, 9.0, 12.0)  # first search steps: out of plane, in plane, about the beam
 SWEEP_AXIS_P = (0.4, 0.25, 0.35)  # which way she sweeps: fan (out of plane), rock (in plane), rotate
 SWEEP_GLANCES = 7  # images she judges along one sweep
+LAPSES = ("soft", "hard", "push", "rock")
+LAPSE_MIX = (0.30, 0.32, 0.25, 0.13)
+LAPSE_RATE = 0.3  # chance that a step of a hold is a lapse
+SWITCH_MARGIN = 1.1  # a view must look this much better than her best before she trusts it
 LOST_VIEW = 0.6  # she leaves a hold when the image scores below this share of her best
 
 
@@ -103,7 +107,7 @@ class _Planner:
         }
         self.tremor["off_rate"] = np.gradient(self.tremor["off"], 1.0 / TABLE_RATE_HZ, axis=0)
         self.prior = population_prior()
-        self.knots = {"rot": _Knots(self.prior.as_rotvec()), "off": _Knots(np.zeros(2)), "fz": _Knots(0.0),
+        self.knots = {"rot": _Knots(np.zeros(3)), "off": _Knots(np.zeros(2)), "fz": _Knots(0.0),
                       "push": _Knots(np.zeros(2)), "moment": _Knots(np.zeros(2))}
         self.t = 0.0
         self.phases: list[tuple[float, float, str]] = []
@@ -148,7 +152,9 @@ class _Planner:
     # -- phases -------------------------------------------------------------------
     def place(self):
         r, s, t0 = self.rng, self.s, self.t
+        # Vertical on the window first, then tilted to the textbook starting view.
         self.step(r.uniform(0.6, 1.0), fz=LIGHT_CONTACT_N)
+        self.step(r.uniform(0.5, 0.8), rot=self.prior.as_rotvec())
         # She reads the layers under light contact and presses in by her habitual share.
         thickness = perceived_layer_thickness_mm(s, indentation_mm(s, LIGHT_CONTACT_N), r)
         travel = r.uniform(*HABITUAL_COMPRESSION) * (thickness + indentation_mm(s, LIGHT_CONTACT_N))
@@ -183,8 +189,8 @@ class _Planner:
                     best_angle, best_seen = angle, seen
             # A second look at the best-looking angle before she trusts it.
             chosen = (self.belief * Rotation.from_rotvec(best_angle * unit)).as_rotvec()
-            best_seen = 0.5 * (best_seen + self.look_at(chosen, fz, off, self.t))
-            if best_seen > self.belief_score:
+            best_seen = (best_seen + self.look_at(chosen, fz, off, self.t) + self.look_at(chosen, fz, off, self.t)) / 3.0
+            if best_seen > SWITCH_MARGIN * self.belief_score:
                 self.belief = self.belief * Rotation.from_rotvec(best_angle * unit)
                 self.belief_off, self.belief_score = off, best_seen
                 self.sigma[axis] = max(self.sigma[axis] * 0.7, np.radians(2.0))
@@ -206,15 +212,14 @@ class _Planner:
     def hold(self, duration: float):
         r, t0 = self.rng, self.t
         end = self.t + duration
-        # At most one lapse per hold: too soft, too hard, a sideways push or a rocked face.
-        lapse = r.choice(["none", "soft", "hard", "push", "rock"], p=[0.30, 0.20, 0.22, 0.16, 0.12])
-        lapse_step = int(r.integers(0, max(1, int(duration / 1.0))))
+        # Now and then a lapse of a second or so: too soft, too hard, a sideways push or a rocked face.
         k = 0
         while end - self.t > 0.3:
             targets = dict(rot=self.perturbed(np.radians(1.2)), fz=self.hold_force(),
                            off=self.belief_off + r.normal(0.0, 0.4, 2),
                            push=r.normal(0.0, 0.3, 2), moment=r.normal(0.0, 0.002, 2))
-            if k == lapse_step and lapse != "none":
+            lapse = r.choice(LAPSES, p=LAPSE_MIX) if r.random() < LAPSE_RATE else "none"
+            if lapse != "none":
                 if lapse == "soft":
                     targets["fz"] = self.reference_n * r.uniform(0.35, 0.65)
                 elif lapse == "hard":
