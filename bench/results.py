@@ -100,6 +100,7 @@ def main() -> int:
     ap.add_argument("--annotators", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0, help="population and training seed")
     ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--lr", type=float, default=1e-3, help="SGD learning rate (the paper's 1e-3; the batch-norm CPU preset trains faster at 1e-2)")
     ap.add_argument("--image-size", type=int, default=64, help="model input size (CPU preset: 64; 32 on a loaded machine)")
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--warm-start-epochs", type=int, default=3)
@@ -119,7 +120,7 @@ def main() -> int:
     sim_s = simulate(folder, sim_args)
     out = args.out or args.cache / f"ablation-{time.strftime('%Y%m%d-%H%M%S')}"
     cfg = TrainConfig(data=[str(folder)], out=str(out), backbone="small", image_size=args.image_size, epochs=args.epochs,
-                      warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=1e-3, labels="merged",
+                      warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=args.lr, labels="merged",
                       tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu")
     result = None
     for event in ablate(cfg, variants=tuple(args.variants), folds=args.folds, random_split=not args.no_random_split):

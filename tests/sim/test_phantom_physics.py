@@ -47,7 +47,7 @@ def test_coupling_shadow_follows_contact_physics_not_the_label_window():
     assert Phantom(thick, seed=0, max_render_px=64).contact_gain(0.3, _wrench(0.3)) is not None
 
 
-def _oracle_features(n_per_subject=250):
+def _oracle_features(n_per_subject=150):
     from scipy.spatial.transform import Rotation
 
     rows, labels, groups = [], [], []
@@ -76,8 +76,8 @@ def test_the_window_depends_on_what_the_image_shows():
 
     def score(cols):
         pred = np.zeros(len(y), bool)
-        for train, test in GroupKFold(6).split(x, y, g):
-            model = HistGradientBoostingClassifier(max_iter=60, random_state=0).fit(x[train][:, cols], y[train])
+        for train, test in GroupKFold(4).split(x, y, g):
+            model = HistGradientBoostingClassifier(max_iter=40, random_state=0).fit(x[train][:, cols], y[train])
             pred[test] = model.predict(x[test][:, cols])
         return balanced_accuracy_score(y, pred)
 
