@@ -56,9 +56,13 @@ def test_ablate_writes_table_and_chart(study, tmp_path, capsys):
     assert "| Net4 | S + [P, F] |" in printed and "| image only |" in printed
     summary = json.loads((out / "ablation.json").read_text())
     assert summary["summary"]["net4"]["val_accuracy"]["n"] == 2 and not summary["leaky"]
+    assert summary["split"] == "grouped k-fold by subject"
     rows = (out / "ablation.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 3
-    assert {r.split(",")[2] for r in rows[1:]} == {"s1", "s2"}  # run r holds out subject r
+    tested = [r.split(",")[2] for r in rows[1:]]
+    chosen_on = [r.split(",")[3] for r in rows[1:]]
+    assert len(set(tested)) == 2  # two folds, one test subject each
+    assert all(t != v for t, v in zip(tested, chosen_on))  # the checkpoint is chosen on another subject
     image = cv2.imread(str(out / "ablation.png"))
     assert image is not None and image.shape == (540, 960, 3) and image.std() > 10
 
