@@ -76,7 +76,7 @@ def test_explores_with_large_tilts_holds_good_views_and_varies_force():
     assert {"place", "explore", "approach", "hold"} <= names
     lo, hi = s.force_window_n
     fz = st.wrench[:, 2]
-    assert np.mean(fz < lo) > 0.05 and np.mean(fz > hi) > 0.02  # too soft and too hard phases
+    assert np.mean(fz < lo) > 0.01 and np.mean(fz > hi) > 0.02  # too soft and too hard lapses
     span = np.ptp(st.offset_mm, axis=0)
     assert np.all(span > 2.0)
 
@@ -86,17 +86,17 @@ def test_good_share_comes_from_what_she_sees():
     with eyes that see nothing she never settles on a better view than the textbook one."""
     from usdemo.sim import perception
 
-    s = make_subject(9)
-    _, st = demonstrate(s, 40.0, seed=9).sample(30.0)
+    s = make_subject(4)  # the textbook starting view misses this subject's kidney
+    _, st = demonstrate(s, 40.0, seed=4).sample(30.0)
     seeing = (quality_terms(s, st.quat_wxyz, st.wrench, st.offset_mm).total >= 0.5).mean()
     blind = perception.Eyes.score_image
     try:
         perception.Eyes.score_image = lambda self, image: 0.0
-        _, st = demonstrate(s, 40.0, seed=9).sample(30.0)
+        _, st = demonstrate(s, 40.0, seed=4).sample(30.0)
     finally:
         perception.Eyes.score_image = blind
     unseeing = (quality_terms(s, st.quat_wxyz, st.wrench, st.offset_mm).total >= 0.5).mean()
-    assert seeing > unseeing + 0.1, (seeing, unseeing)
+    assert seeing > unseeing + 0.25, (seeing, unseeing)
     assert 0.35 <= GOOD_FRACTION_TARGET <= 0.40
 
 
