@@ -85,3 +85,15 @@ def test_simulated_study_trains_with_the_annotators_votes_and_is_scored_against_
     frames = collect_frames([str(root)])
     assert {s.label_source for s in frames.sources} == {"merged"}  # the votes train by default
     assert np.all(frames.truth >= 0) and np.isfinite([s.reference_n for s in frames.sources]).all()
+
+
+def test_a_small_model_learns_to_tell_an_unseen_subject(tiny_config):
+    """Checkpoint chosen on a validation subject, then scored once on a held-out subject."""
+    from usdemo.model import fit
+
+    cfg = tiny_config.replace(variant="net4", epochs=3, warm_start_epochs=3, lr=0.01, seed=1,
+                              val_subject="s2", test_subjects="s3")
+    result = run_to_end(fit(cfg))
+    assert result.split["test_subjects"] == ["s3"] and result.split["val_subjects"] == ["s2"]
+    assert result.test_report["n"] > 30
+    assert result.test_report["balanced_accuracy"] >= 0.75
