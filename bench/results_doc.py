@@ -94,9 +94,9 @@ def chart(doc, path: Path) -> Path:
     rows = _fold_rows(doc)
     models = _models(rows)
     series = {}
-    for label, metric in (("test balanced acc. (annotators' labels)", "val_balanced_accuracy"),
-                          ("test balanced acc. (phantom truth)", "truth_balanced_accuracy"),
-                          ("look-ok force-bad frames rejected", "force_only_bad_rejected")):
+    for label, metric in (("balanced acc. (votes)", "val_balanced_accuracy"),
+                          ("balanced acc. (truth)", "truth_balanced_accuracy"),
+                          ("look-ok force-bad rejected", "force_only_bad_rejected")):
         means, sds = [], []
         for m in models:
             v = np.array([x for x in _values(rows, m, metric).values() if not math.isnan(x)])
