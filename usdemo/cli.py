@@ -162,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     from usdemo.commands.gui import add_parser as add_gui_parser
     from usdemo.commands.interop import add_parsers as add_interop_parsers
     from usdemo.commands.simulate_study import add_parser as add_simulate_study_parser
+    from usdemo.commands.guide import add_parsers as add_guide_parsers
     from usdemo.commands.labels import add_parser as add_labels_parser
     from usdemo.commands.model import add_parsers as add_model_parsers
 
@@ -169,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_labels_parser(sub)
     add_model_parsers(sub)
     add_interop_parsers(sub)
+    add_guide_parsers(sub)
     add_gui_parser(sub)
     return parser
 

@@ -409,6 +409,9 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 warm_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         result_report, test_scores = ((yield from _final_report(folder, data, split, settings, cfg, device))
                                       if ctx.is_main else ({}, None))
+        if ctx.is_main and cfg.out:  # guidance's feasible sets D_P, D_F: training subjects only
+            from usdemo.guide.feasible import write_for_run
+            write_for_run(cfg.out, frames, split.train)
         ctx.barrier()
         if folder.best is None and cfg.out and (Path(cfg.out) / "best.pt").exists():
             folder.best = str(Path(cfg.out) / "best.pt")  # written by rank 0
