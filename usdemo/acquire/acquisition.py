@@ -40,6 +40,7 @@ class StreamStatus:
     nominal_rate_hz: float = 0.0
     clock_offset_ms: float = 0.0
     clock_drift_ppm: float = 0.0
+    clock_delay_ms: float = 0.0  # the residual delay after the clock mapping (median of recent samples)
     clock_ok: bool = False
     last_error: str = ""
 
@@ -175,7 +176,7 @@ class _StreamWorker:
             written=written, dropped=st["dropped"], queue_drops=self.queue_drops, gaps=st["gaps"],
             crc_errors=st["crc_errors"], reconnects=st["reconnects"], rate_hz=self.rate_hz(now_ns),
             nominal_rate_hz=self.info.nominal_rate_hz, clock_offset_ms=clock.offset_s * 1e3,
-            clock_drift_ppm=clock.drift_ppm, clock_ok=clock.ok, last_error=self.error or st["last_error"],
+            clock_drift_ppm=clock.drift_ppm, clock_delay_ms=clock.delay_p50_ms, clock_ok=clock.ok, last_error=self.error or st["last_error"],
         )  # fmt: skip
 
 

@@ -25,7 +25,7 @@ from usdemo.acquire.acquisition import Acquisition, StreamStatus
 from usdemo.acquire.recorder import Recorder, RecorderStatus
 from usdemo.acquire.rig import Rig, RigConfig, simulated_config
 from usdemo.errors import DeviceError, RecordingError, UsdemoError, describe
-from usdemo.acquire.health import STREAM_TITLES, Health, HealthTracker
+from usdemo.acquire.health import SESSION, STREAM_TITLES, Health, HealthTracker
 from usdemo.study import Study
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,21 @@ class Snapshot:
     health: dict[str, Health]
     recorder: RecorderStatus | None  # while a recording is on
     free_bytes: int
+    bytes_per_s: float = 0.0  # the data rate of this recording (or of the last one); 0 when not known yet
+
+    @property
+    def minutes_left(self) -> float | None:
+        """Minutes of recording the free disk space holds at ``bytes_per_s`` (None when not known)."""
+        return minutes_left(self.free_bytes, self.bytes_per_s)
+
+
+RATE_AFTER_S = 3.0  # a recording's data rate is measured once it has run this long (file flushes settle)
+
+
+def minutes_left(free_bytes: int, bytes_per_s: float) -> float | None:
+    if free_bytes <= 0 or bytes_per_s <= 0:
+        return None
+    return free_bytes / bytes_per_s / 60.0
 
 
 class _Job:
@@ -85,6 +100,7 @@ class RigSession:
         self._stop_when_started: str = ""
         self._notices: collections.deque[Notice] = collections.deque()
         self._free = (0.0, 0)
+        self.bytes_per_s = 0.0  # measured on the running recording; kept after it for the next estimate
 
     # -- the background job ------------------------------------------------------------
     @property
@@ -289,9 +305,13 @@ class RigSession:
     def snapshot(self) -> Snapshot:
         rec_status = None
         rec = self.recorder
+        scope = SESSION
         if rec is not None and rec.state == "recording":
             rec_status = rec.status()
             live = rec_status.streams  # counters of this recording, with the samples written
+            scope = rec_status.path
+            if rec_status.elapsed_s >= RATE_AFTER_S and rec_status.file_bytes > 0:
+                self.bytes_per_s = rec_status.file_bytes / rec_status.elapsed_s
         elif self.acquisition is not None:
             live = self.acquisition.status()
         else:
@@ -305,9 +325,9 @@ class RigSession:
             elif self.state == "failed":
                 health[name] = Health("bad", "NOT RUNNING", "the rig did not start", self.error)
             else:
-                health[name] = self.trackers[name].update(st, failed.get(name, ""))
+                health[name] = self.trackers[name].update(st, failed.get(name, ""), scope=scope)
         free = rec_status.free_bytes if rec_status is not None else self.free_bytes()
-        return Snapshot(streams, health, rec_status, free)
+        return Snapshot(streams, health, rec_status, free, self.bytes_per_s)
 
     # -- the end ---------------------------------------------------------------------------------
     def shutdown(self, timeout_s: float = 15.0) -> bool:

@@ -33,7 +33,11 @@ class Tab(Protocol):
         """A recording was just saved into the study."""
 
     def shutdown(self) -> bool:
-        """The window closes: release what the tab holds; False keeps the window open."""
+        """The window closes: release what the tab holds (True when all was released cleanly).
+
+        A tab that must ask before the window may close (a recording runs) asks in an
+        optional ``may_close() -> bool``, called for every tab before any is shut down.
+        """
 
 
 class MainWindow(QMainWindow):
@@ -131,14 +135,22 @@ class MainWindow(QMainWindow):
 
     # -- closing ------------------------------------------------------------------------------------
     def closeEvent(self, event) -> None:
-        # The Annotate tab first: cancelling there must not have stopped a recording already.
-        for tab in (self.annotate, self.model, self.acquire):
+        # Every question first: a "No" anywhere leaves every tab exactly as it was.
+        for tab in self.all_tabs():
+            ask = getattr(tab, "may_close", None)
             try:
-                ok = tab.shutdown()
+                ok = ask() if ask is not None else True
             except Exception:
-                log.exception("closing a tab failed")
+                log.exception("asking a tab before closing failed")
                 ok = True  # a broken tab must not hold the window (and a recording) hostage
             if not ok:
                 event.ignore()
                 return
+        # The window really closes now: release everything, the recording's file last but surely.
+        for tab in (self.annotate, self.model, self.acquire):
+            try:
+                if not tab.shutdown():
+                    log.error("%s did not release everything cleanly", type(tab).__name__)
+            except Exception:
+                log.exception("closing a tab failed")
         event.accept()

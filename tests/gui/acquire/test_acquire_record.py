@@ -55,18 +55,43 @@ def test_an_empty_subject_is_refused_and_said_so(qtbot, make_tab, study):
     assert study.recordings() == []
 
 
-def test_two_recordings_get_two_files(qtbot, make_tab, study):
+def press_ctrl_r(qtbot, tab):
+    """Ctrl+R as the keyboard gives it: the shortcut "clicks" Record (after its ~100 ms press animation)."""
+    tab.activateWindow()
+    qtbot.waitUntil(tab.isActiveWindow, timeout=5_000)
+    qtbot.keyClick(tab.panel.subject, Qt.Key_R, Qt.ControlModifier)
+
+
+def test_the_next_recording_asks_for_its_subject(qtbot, make_tab, study):
     tab = make_tab()
-    tab.panel.subject.setText("S01")
-    for _ in range(2):
-        qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=10_000)
-        qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
-        wait_recording(qtbot, tab)
-        qtbot.mouseClick(tab.panel.stop_button, Qt.LeftButton)
-        wait_stopped(qtbot, tab)
-        tab.session.last_status = None
+    panel = tab.panel
+    panel.subject.setText("S01")
+    panel.operator.setText("sonographer A")
+    panel.notes.setPlainText("left kidney")
+    qtbot.waitUntil(lambda: panel.record_button.isEnabled(), timeout=10_000)
+    press_ctrl_r(qtbot, tab)
+    wait_recording(qtbot, tab)
+    qtbot.mouseClick(panel.stop_button, Qt.LeftButton)
+    wait_stopped(qtbot, tab)
+    qtbot.waitUntil(lambda: panel.record_button.isEnabled(), timeout=5_000)
+    # the form is ready for the next subject: the operator stays, the subject and notes go
+    qtbot.waitUntil(lambda: panel.subject.text() == "", timeout=5_000)
+    assert panel.notes.toPlainText() == "" and panel.operator.text() == "sonographer A"
+    assert panel.same_subject.isVisibleTo(panel) and "S01" in panel.same_subject.text()
+
+    press_ctrl_r(qtbot, tab)  # one Ctrl+R more: no new file under the old pseudonym
+    qtbot.waitUntil(lambda: "pseudonym" in tab.banner.text() and tab.banner.isVisibleTo(tab), timeout=5_000)
+    assert tab.session.recorder is None and len(study.recordings()) == 1
+
+    qtbot.mouseClick(panel.same_subject, Qt.LeftButton)  # "same subject again" is a decision
+    assert panel.subject.text() == "S01" and not tab.banner.isVisibleTo(tab)
+    press_ctrl_r(qtbot, tab)
+    wait_recording(qtbot, tab)
+    qtbot.mouseClick(panel.stop_button, Qt.LeftButton)
+    wait_stopped(qtbot, tab)
+    qtbot.waitUntil(lambda: len(study.recordings()) == 2 and panel.subject.text() == "", timeout=10_000)
     files = study.recordings()
-    assert len(files) == 2 and len({f.name for f in files}) == 2
+    assert len({f.name for f in files}) == 2
     for f in files:
         with Recording.open(f) as rec:
-            assert rec.complete
+            assert rec.complete and rec.subject == "S01" and rec.operator == "sonographer A"

@@ -1,11 +1,15 @@
-"""One status light per device, with its live figures and a reconnect button."""
+"""One status light per device, a plain line over them all, and a reconnect button per device.
+
+The cards speak plainly ("30 frames/s · none lost · delay 0.4 ms"); the precise figures
+(both loss counters, the clock's offset, drift and residual delay) are each card's tooltip.
+"""
 
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QPushButton, QVBoxLayout, QWidget
 
-from usdemo.acquire.health import STREAM_TITLES, Health
+from usdemo.acquire.health import STREAM_TITLES, Health, overall
 
 COLOURS = {"ok": "#1e9e3a", "warn": "#e8a000", "bad": "#d62828", "off": "#9aa0a6"}
 
@@ -79,6 +83,7 @@ class DeviceRow(QFrame):
         self.word.setText(health.word)
         self.detail.setText(health.detail)
         self.error.setText(health.error)
+        self.setToolTip(f"{STREAM_TITLES.get(self.name, self.name)}\n{health.figures}" if health.figures else "")
         self.button.setText("Connect" if health.word == "NOT CONNECTED" else "Reconnect")
 
 
@@ -90,8 +95,13 @@ class DevicePanel(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rows: dict[str, DeviceRow] = {}
+        self.summary = QLabel("")
+        self.summary.setObjectName("devices-summary")
+        self.summary.setToolTip("hover a device for its figures: rate, losses, clock")
+        self.summary_level = ""
         self.grid = QGridLayout(self)
         self.grid.setContentsMargins(0, 0, 0, 0)
+        self.grid.setVerticalSpacing(3)
 
     def set_streams(self, names) -> None:
         for row in self.rows.values():
@@ -101,13 +111,22 @@ class DevicePanel(QWidget):
         for col, name in enumerate(names):
             row = DeviceRow(name)
             row.reconnect_requested.connect(self.reconnect_requested)
-            self.grid.addWidget(row, 0, col)
+            self.grid.addWidget(row, 1, col)
             self.rows[name] = row
+        self.grid.addWidget(self.summary, 0, 0, 1, max(1, len(names)))
 
     def show_health(self, health: dict[str, Health]) -> None:
         for name, h in health.items():
             if name in self.rows:
                 self.rows[name].show_health(h)
+        level, text = overall({n: h for n, h in health.items() if n in self.rows})
+        if level != self.summary_level:
+            self.summary_level = level
+            colour = "#555" if level == "off" else COLOURS[level]
+            mark = {"ok": "✔ ", "warn": "▲ ", "bad": "✖ "}.get(level, "")
+            self.summary.setProperty("mark", mark)
+            self.summary.setStyleSheet(f"font-weight:bold; font-size:11pt; color:{colour};")
+        self.summary.setText(f"{self.summary.property('mark') or ''}{text}")
 
     def set_buttons_enabled(self, enabled: bool) -> None:
         for row in self.rows.values():

@@ -1,4 +1,10 @@
-"""The session form (who is scanned, by whom) and the Record / Stop / Marker controls."""
+"""The session form (who is scanned, by whom) and the Record / Stop / Marker controls.
+
+After a recording the form is ready for the next subject: the operator stays, the
+subject and the notes are cleared, and a button offers the same subject again, so one
+Ctrl+R never records a new file under the previous pseudonym without being asked to.
+While a recording runs the form is read-only, and looks it.
+"""
 
 from __future__ import annotations
 
@@ -10,12 +16,25 @@ from PySide6.QtWidgets import (QFormLayout, QGridLayout, QGroupBox, QHBoxLayout,
 from usdemo.gui.acquire.device_panel import COLOURS
 
 SUBJECT_HINT = "pseudonym, never the patient's name"
+LOCKED_STYLE = "background:#e4e4e4; color:#505050;"  # a field that cannot change while recording
 
 
 def format_bytes(n: int) -> str:
     if n >= 10**9:
         return f"{n / 1e9:.1f} GB"
     return f"{n / 1e6:.1f} MB"
+
+
+def format_minutes(minutes: float | None) -> str:
+    """Recording time the free disk holds: "about 95 min", "about 3 h 20 min", "under a minute"."""
+    if minutes is None:
+        return "known once a recording has run a few seconds"
+    if minutes < 1.0:
+        return "under a minute"
+    if minutes < 120.0:
+        return f"about {minutes:.0f} min"
+    hours, rest = divmod(int(round(minutes)), 60)
+    return f"about {hours} h {rest:02d} min"
 
 
 def format_elapsed(seconds: float) -> str:
@@ -38,6 +57,13 @@ class SessionPanel(QWidget):
         self.subject_hint = QLabel(f"<i>A {SUBJECT_HINT}. Required.</i>")
         self.subject_hint.setWordWrap(True)
         self.subject_hint.setStyleSheet("color:#555;")
+        self.same_subject = QPushButton("")
+        self.same_subject.setObjectName("same-subject")
+        self.same_subject.setToolTip("record the subject of the last recording again")
+        self.same_subject.clicked.connect(self._same_subject_clicked)
+        self.same_subject.hide()
+        self.previous_subject = ""
+        self._flagged = False
         self.operator = QLineEdit()
         self.operator.setPlaceholderText("who scans")
         self.notes = QPlainTextEdit()
@@ -46,6 +72,7 @@ class SessionPanel(QWidget):
         form = QFormLayout(form_box)
         form.addRow("Subject", self.subject)
         form.addRow("", self.subject_hint)
+        form.addRow("", self.same_subject)
         form.addRow("Operator", self.operator)
         form.addRow("Notes", self.notes)
 
@@ -73,6 +100,9 @@ class SessionPanel(QWidget):
         self.elapsed.setStyleSheet("font-size:16pt; font-family:'DejaVu Sans Mono',monospace;")
         self.size = QLabel("")
         self.free = QLabel("")
+        self.time_left = QLabel("")
+        self.time_left.setWordWrap(True)
+        self.time_left.setToolTip("how long a recording can run on the free disk space at the measured data rate")
         self.file = QLabel("")
         self.file.setWordWrap(True)
         self.file.setTextInteractionFlags(Qt.TextSelectableByMouse)
@@ -98,13 +128,15 @@ class SessionPanel(QWidget):
         grid.addWidget(self.size, 3, 1)
         grid.addWidget(QLabel("Free disk"), 4, 0)
         grid.addWidget(self.free, 4, 1)
-        grid.addWidget(self.file, 5, 0, 1, 2)
+        grid.addWidget(QLabel("Time left"), 5, 0)
+        grid.addWidget(self.time_left, 5, 1)
+        grid.addWidget(self.file, 6, 0, 1, 2)
         marker_row = QHBoxLayout()
         marker_row.addWidget(self.marker_text, 1)
         marker_row.addWidget(self.marker_button)
-        grid.addLayout(marker_row, 6, 0, 1, 2)
-        grid.addWidget(self.markers, 7, 0, 1, 2)
-        grid.addWidget(self.last, 8, 0, 1, 2)
+        grid.addLayout(marker_row, 7, 0, 1, 2)
+        grid.addWidget(self.markers, 8, 0, 1, 2)
+        grid.addWidget(self.last, 9, 0, 1, 2)
 
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
@@ -119,9 +151,47 @@ class SessionPanel(QWidget):
 
     def flag_subject(self, flagged: bool) -> None:
         """Outline the subject field in red (empty when Record was pressed)."""
-        self.subject.setStyleSheet(f"border:2px solid {COLOURS['bad']};" if flagged else "")
+        self._flagged = flagged
+        self._style_fields()
         if flagged:
             self.subject.setFocus()
+
+    def _style_fields(self) -> None:
+        locked = self.subject.isReadOnly()
+        style = LOCKED_STYLE if locked else ""
+        if self._flagged and not locked:
+            style = f"border:2px solid {COLOURS['bad']};"
+        self.subject.setStyleSheet(style)
+        self.operator.setStyleSheet(LOCKED_STYLE if locked else "")
+        self.notes.setStyleSheet(LOCKED_STYLE if locked else "")
+        tip = "fixed while recording" if locked else ""
+        self.subject.setToolTip(f"Subject: a {SUBJECT_HINT}. It names the file and is stored in it."
+                                + (f" ({tip})" if tip else ""))
+        self.operator.setToolTip(tip)
+        self.notes.setToolTip(tip)
+
+    def next_subject(self, previous: str) -> None:
+        """A recording of ``previous`` was saved: clear the form for the next subject, keep the operator."""
+        self.previous_subject = previous.strip()
+        self.subject.clear()
+        self.notes.clear()
+        self.subject.setPlaceholderText("the next subject's pseudonym")
+        if self.previous_subject:
+            self.same_subject.setText(f"Same subject again ({self.previous_subject})")
+            self.same_subject.show()
+
+    def _same_subject_clicked(self) -> None:
+        self.subject.setText(self.previous_subject)
+        self.same_subject.hide()
+        self.flag_subject(False)
+        self.subject_filled()
+
+    def subject_filled(self) -> None:
+        """The subject field changed: the same-subject offer goes once a subject is typed."""
+        if self.subject.text().strip():
+            self.same_subject.hide()
+        elif self.previous_subject and self.state == "idle":
+            self.same_subject.show()
 
     def set_state(self, state: str) -> None:
         """"unavailable" (no rig), "idle", "arming", "recording", "stopping"."""
@@ -136,6 +206,8 @@ class SessionPanel(QWidget):
         for field in (self.subject, self.operator):
             field.setReadOnly(on)
         self.notes.setReadOnly(on)
+        self.same_subject.setEnabled(not on)
+        self._style_fields()
         text, style = {
             "unavailable": ("NO RIG RUNNING", f"background:{COLOURS['off']}; color:white;"),
             "idle": ("NOT RECORDING", "background:#e6e6e6; color:#333;"),
@@ -148,15 +220,17 @@ class SessionPanel(QWidget):
         if state == "arming":
             self.elapsed.setText("00:00.0")
 
-    def show_status(self, rec, free_bytes: int, markers: int) -> None:
-        """``rec``: the RecorderStatus while recording, else None."""
+    def show_status(self, rec, free_bytes: int, markers: int, minutes_left: float | None = None,
+                    last_size: int | None = None) -> None:
+        """``rec``: the RecorderStatus while recording, else None; ``minutes_left`` at the data rate."""
         self.free.setText(format_bytes(free_bytes) if free_bytes else "unknown")
+        self.time_left.setText(format_minutes(minutes_left) if free_bytes else "unknown")
         if rec is not None:
             self.elapsed.setText(format_elapsed(rec.elapsed_s))
             self.size.setText(format_bytes(rec.file_bytes))
             self.markers.setText(f"{markers} marker{'s' if markers != 1 else ''}" if markers else "")
         elif self.state in ("idle", "unavailable"):
-            self.size.setText("—")
+            self.size.setText("—" if last_size is None else f"last: {format_bytes(last_size)}")
 
     def show_file(self, name: str) -> None:
         self.file.setText(name)

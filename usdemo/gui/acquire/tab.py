@@ -22,7 +22,8 @@ from usdemo.gui.acquire.device_panel import COLOURS, DevicePanel
 from usdemo.gui.acquire.live_plots import LivePlots
 from usdemo.acquire.pacing import PreviewPacer
 from usdemo.acquire.session import Notice, RigSession, describe
-from usdemo.gui.acquire.session_panel import SessionPanel
+from usdemo.acquire.health import SHORT_NAMES, UNITS
+from usdemo.gui.acquire.session_panel import SessionPanel, format_bytes
 from usdemo.gui.acquire.video_view import VideoView
 from usdemo.study import Study
 
@@ -40,6 +41,8 @@ class AcquireTab(QWidget):
         self.session = RigSession(study, rig_config, build_rig=build_rig)
         self._last_status_s = 0.0
         self._closed = False
+        self._saved = None  # the last recording's final status this tab has reported
+        self._subject = ""  # the subject of the recording running now
         self.pacer = PreviewPacer()
 
         self.rig_label = QLabel()
@@ -63,10 +66,16 @@ class AcquireTab(QWidget):
         top.addWidget(self.open_rig_button)
         top.addWidget(self.sim_rig_button)
 
+        # The banner keeps its band when hidden, so a message never pushes the view down.
         self.banner = QLabel("")
         self.banner.setObjectName("banner")
         self.banner.setWordWrap(True)
+        self.banner.setFixedHeight(2 * self.banner.fontMetrics().lineSpacing() + 12)
+        policy = self.banner.sizePolicy()
+        policy.setRetainSizeWhenHidden(True)
+        self.banner.setSizePolicy(policy)
         self.banner.hide()
+        self._banner_about = ""  # "subject" while the banner asks for the subject
 
         self.devices = DevicePanel()
         self.devices.reconnect_requested.connect(lambda name: self._guard(self.session.reconnect, name))
@@ -105,7 +114,7 @@ class AcquireTab(QWidget):
         self.panel.record_clicked.connect(lambda: self._guard(self.record))
         self.panel.stop_clicked.connect(lambda: self._guard(self.session.stop_recording))
         self.panel.marker_clicked.connect(lambda: self._guard(self._marker))
-        self.panel.subject.textEdited.connect(lambda _: self.panel.flag_subject(False))
+        self.panel.subject.textChanged.connect(self._subject_changed)
 
         middle = QHBoxLayout()
         middle.addWidget(split, 1)
@@ -135,7 +144,9 @@ class AcquireTab(QWidget):
         subject, operator, notes = self.panel.values()
         if not subject.strip():
             self.panel.flag_subject(True)
-            raise UsdemoError("enter the subject's pseudonym first (a pseudonym, never the patient's name)")
+            self._notify(Notice("error", "enter the subject's pseudonym first (a pseudonym, never the patient's name)"))
+            self._banner_about = "subject"
+            return
         problems = self.session.problems()
         if problems and self.session.acquisition is not None and self.session.acquisition.running:
             answer = QMessageBox.question(self, "Record anyway?",
@@ -143,9 +154,18 @@ class AcquireTab(QWidget):
             if answer != QMessageBox.Yes:
                 return
         path = self.session.begin_recording(subject, operator, notes)
+        self._subject = subject.strip()
         self.panel.show_file(str(path.name))
         self.panel.show_last("")
         self._refresh_status()
+
+    def _subject_changed(self, text: str) -> None:
+        self.panel.subject_filled()
+        if text.strip():
+            self.panel.flag_subject(False)
+            if self._banner_about == "subject" and self.banner.isVisibleTo(self):
+                self.banner.hide()
+                self._banner_about = ""
 
     def _marker(self) -> None:
         text = self.session.marker(self.panel.marker_text.text())
@@ -180,11 +200,14 @@ class AcquireTab(QWidget):
     # -- the timer ---------------------------------------------------------------------------
     def _tick(self) -> None:
         try:
-            recorder = self.session.recorder
             for notice in self.session.poll():
                 self._notify(notice)
-            if recorder is not None and self.session.recorder is None and self.session.last_status is not None:
-                self.recording_saved.emit(self.session.last_status.path)
+            saved = self.session.last_status
+            if saved is not None and saved is not self._saved:  # a recording just ended and its file is closed
+                self._saved = saved
+                self.panel.next_subject(self._subject)
+                self.panel.show_last("")
+                self.recording_saved.emit(saved.path)
             if self.isVisible():
                 frame = self.session.latest_frame()
                 if frame is not None:
@@ -209,7 +232,8 @@ class AcquireTab(QWidget):
             running = s.state == "running" and s.acquisition is not None and s.acquisition.running
             state = "idle" if running else "unavailable"
         self.panel.set_state(state)
-        self.panel.show_status(snap.recorder, snap.free_bytes, s.markers)
+        last_size = s.last_status.file_bytes if s.last_status is not None else None
+        self.panel.show_status(snap.recorder, snap.free_bytes, s.markers, snap.minutes_left, last_size)
         if state == "idle" and s.last_status is not None and not self.panel.last.text():
             self.panel.show_last(self._summary(s.last_status))
         idle = rec is None and not s.busy
@@ -240,10 +264,12 @@ class AcquireTab(QWidget):
 
     @staticmethod
     def _summary(status) -> str:
-        lines = [f"Last recording: {status.elapsed_s:.1f} s ({status.stop_reason})"]
-        for st in status.streams.values():
+        lines = [f"Last recording: {status.elapsed_s:.1f} s, {format_bytes(status.file_bytes)} ({status.stop_reason})"]
+        for name, st in status.streams.items():
+            unit = UNITS.get(name, "samples")
             lost = st.dropped + st.queue_drops
-            lines.append(f"{st.name}: {st.written} samples, {lost} lost")
+            lines.append(f"{SHORT_NAMES.get(name, name)}: {st.written} {unit}, "
+                         + ("none lost" if lost == 0 else f"lost {lost}"))
         return "\n".join(lines)
 
     def _show_roi(self) -> None:
@@ -277,6 +303,7 @@ class AcquireTab(QWidget):
         self.video.set_roi(tuple(roi) if roi is not None else None)
 
     def _notify(self, notice: Notice) -> None:
+        self._banner_about = ""
         if notice.level == "info":
             self.banner.hide()
         else:
@@ -296,17 +323,23 @@ class AcquireTab(QWidget):
     def recording_added(self, path: str) -> None:
         """This tab made the recording: the session already shows it."""
 
+    def may_close(self) -> bool:
+        """Asked before the window closes: a running recording is stopped only if the user says so."""
+        if self._closed or not self.session.recording:
+            return True
+        answer = QMessageBox.question(
+            self, "Stop the recording?",
+            "A recording is running. Stop it, close the file and quit?",
+            QMessageBox.Yes | QMessageBox.No, QMessageBox.No)
+        return answer == QMessageBox.Yes
+
     def shutdown(self) -> bool:
-        """Called when the window closes: False keeps the window open."""
+        """The window closes (``may_close`` has asked): stop any recording, close its file and the devices.
+
+        True when the recording's file was closed in time.
+        """
         if self._closed:
             return True
-        if self.session.recording:
-            answer = QMessageBox.question(
-                self, "Stop the recording?",
-                "A recording is running. Stop it, close the file and quit?",
-                QMessageBox.Yes | QMessageBox.No, QMessageBox.No)
-            if answer != QMessageBox.Yes:
-                return False
         self.timer.stop()
         QApplication.setOverrideCursor(Qt.WaitCursor)
         try:
@@ -318,4 +351,4 @@ class AcquireTab(QWidget):
         for notice in self.session.poll():
             log.info("%s", notice.text)
         self._closed = True
-        return True
+        return closed
