@@ -69,3 +69,48 @@ def test_no_display_is_one_clear_line(tmp_path, args):
 def test_a_bad_screenshot_name_is_refused(tmp_path):
     out = run_gui(["gui", "--study", str(tmp_path / "study"), "--screenshot", str(tmp_path / "shot.jpg")], tmp_path)
     assert out.returncode == 2 and "PNG" in out.stderr and "Traceback" not in out.stderr
+
+
+FAKE_LDD = """#!/bin/sh
+# ldd on a machine without the xcb helper libraries (what a fresh Debian lacks for Qt 6)
+echo "	libQt6XcbQpa.so.6 => /opt/qt/libQt6XcbQpa.so.6 (0x00007f0000000000)"
+echo "	libxcb-icccm.so.4 => not found"
+echo "	libxcb-keysyms.so.1 => not found"
+echo "	libxcb-cursor.so.0 => not found"
+echo "	libxcb-icccm.so.4 => not found"
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the X11 library check is for Linux")
+def test_missing_x11_libraries_are_named_in_one_line_with_their_package(tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "ldd").write_text(FAKE_LDD)
+    (bin_dir / "ldd").chmod(0o755)
+    env = {"PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}", "DISPLAY": ":187", "QT_QPA_PLATFORM": "xcb"}
+    out = run_gui(["gui", "--study", str(tmp_path / "study")], tmp_path, env_update=env, drop=("WAYLAND_DISPLAY",))
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr  # not Qt's multi-line abort
+    assert "libxcb-icccm.so.4, libxcb-keysyms.so.1, libxcb-cursor.so.0" in lines[0]
+    assert "sudo apt-get install libxcb-icccm4 libxcb-keysyms1 libxcb-cursor0" in lines[0]
+
+
+def test_the_display_check_only_looks_where_qt_would():
+    from usdemo.commands.gui import debian_package, display_problem
+
+    def ldd(_):
+        return "\tlibxkbcommon-x11.so.0 => not found\n\tlibfoo2.so.1 => not found\n"
+
+    plugin = Path("libqxcb.so")
+    up = dict(plugin=plugin, platform="linux", answers=lambda d: True)
+    assert display_problem({"QT_QPA_PLATFORM": "offscreen"}, ldd=ldd, **up) == ""
+    assert display_problem({"WAYLAND_DISPLAY": "wayland-0"}, ldd=ldd, **up) == ""  # Qt picks Wayland there
+    assert display_problem({"DISPLAY": ":0"}, ldd=lambda _: "", **up) == ""
+    assert "libxkbcommon-x11-0 libfoo2-1" in display_problem({"DISPLAY": ":0"}, ldd=ldd, **up)
+    assert "no X server answers on DISPLAY=:3" in display_problem(
+        {"DISPLAY": ":3", "QT_QPA_PLATFORM": "xcb"}, plugin=plugin, platform="linux", ldd=lambda _: "",
+        answers=lambda d: False)
+    assert display_problem({}, platform="darwin", ldd=ldd, plugin=plugin) == ""
+    assert debian_package("libxcb-render-util.so.0") == "libxcb-render-util0"
+    assert debian_package("libglib-2.0.so.0") == "libglib2.0-0"
