@@ -6,6 +6,7 @@ from PySide6.QtWidgets import QMessageBox
 from gui_helpers import small_rig, wait_recording, wait_running
 from usdemo.gui.main_window import MainWindow
 from usdemo.recording import Recording
+from usdemo.sim.record import SimulateConfig, simulate_recording
 from usdemo.study import Study, recent_studies
 
 
@@ -28,7 +29,13 @@ def start_recording(qtbot, window, subject="S03"):
 
 
 def test_closing_while_recording_asks_then_leaves_a_valid_file(qtbot, study, monkeypatch):
+    for _ in simulate_recording(study.recordings_dir / "S02_20240101-100000.h5",
+                                SimulateConfig(subject=2, seconds=1.0, size=(96, 72))):
+        pass  # a recording for the Annotate tab to show
     window = open_window(qtbot, study)
+    annotate = window.annotate
+    qtbot.waitUntil(lambda: annotate.ref is not None and annotate.displayed == 0, timeout=30_000)
+    annotate.set_annotator("alice")
     path = start_recording(qtbot, window)
     answers = [QMessageBox.No, QMessageBox.Yes]
     asked = []
@@ -36,6 +43,12 @@ def test_closing_while_recording_asks_then_leaves_a_valid_file(qtbot, study, mon
 
     assert not window.close()  # "No": the window stays, the recording goes on
     assert window.isVisible() and window.acquire.session.recorder.state == "recording"
+    # ... and every tab is alive: the Annotate tab still shows its recording and steps through it
+    assert annotate.ref is not None and annotate.cache is not None
+    window.show_tab("annotate")
+    qtbot.keyClick(annotate.frame_view, Qt.Key_Right)
+    qtbot.waitUntil(lambda: annotate.displayed == 1, timeout=10_000)
+    assert window.acquire.timer.isActive()
     assert window.close()  # "Yes": stopped cleanly, then closed
     assert len(asked) == 2 and not window.isVisible()
     assert window.acquire.session.acquisition is None  # the devices are closed too

@@ -10,8 +10,9 @@ are tested without a screen.
 
 Losses are counted per *scope*: while a recording runs the counters are the recording's
 own (they start at 0), otherwise the counters since the device connected. A change of
-scope re-bases the counters, so only a loss that is new within one scope turns a light
-amber: stopping a recording that lost nothing never looks like a burst of drops.
+scope re-bases the counters and forgets the other scope's losses, so only a loss that is
+new within one scope turns a light amber: stopping a recording that lost nothing never
+looks like a burst of drops.
 """
 
 from __future__ import annotations
@@ -121,6 +122,7 @@ class HealthTracker:
         lost = st.dropped + st.queue_drops
         if scope != self._scope:  # other counters (a recording began or ended): nothing new was lost
             self._scope = scope
+            self._last_drop_s = -1e9  # and what was lost in the other scope is that scope's
         elif lost > self._lost:
             self._last_drop_s = now
             self._queue_dropping = st.queue_drops > self._queue

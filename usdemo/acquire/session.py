@@ -53,7 +53,7 @@ class Snapshot:
         return minutes_left(self.free_bytes, self.bytes_per_s)
 
 
-RATE_AFTER_S = 3.0  # a recording's data rate is measured once it has run this long (file flushes settle)
+RATE_AFTER_S = 2.0  # a recording's data rate is measured once it has run this long (a few file flushes)
 
 
 def minutes_left(free_bytes: int, bytes_per_s: float) -> float | None:

@@ -6,6 +6,11 @@ from gui_helpers import wait_recording, wait_stopped
 from usdemo.recording import Recording
 
 
+def background(widget):
+    """The colour a person sees inside a field, right of any text."""
+    return widget.grab().toImage().pixelColor(widget.width() - 8, widget.height() // 2).name()
+
+
 def test_record_and_stop_through_the_buttons(qtbot, make_tab, study):
     tab = make_tab()
     panel = tab.panel
@@ -14,10 +19,14 @@ def test_record_and_stop_through_the_buttons(qtbot, make_tab, study):
     qtbot.keyClicks(panel.subject, "S07")
     qtbot.keyClicks(panel.operator, "sonographer A")
     panel.notes.setPlainText("left kidney, supine")
+    editable = background(panel.subject)
     qtbot.mouseClick(panel.record_button, Qt.LeftButton)
     wait_recording(qtbot, tab)
     assert panel.rec_label.text().endswith("RECORDING")
     assert panel.subject.isReadOnly() and not panel.record_button.isEnabled()
+    assert background(panel.subject) != editable  # read-only, and it looks it
+    qtbot.keyClicks(panel.subject, "X")
+    assert panel.subject.text() == "S07"
     path = tab.session.recorder.path
     assert path.parent == study.recordings_dir and path.name.startswith("S07_")
     qtbot.waitUntil(lambda: tab.session.recorder.elapsed_s() > 1.0, timeout=10_000)
@@ -48,11 +57,20 @@ def test_an_empty_subject_is_refused_and_said_so(qtbot, make_tab, study):
     tab = make_tab()
     qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=10_000)
     tab.panel.subject.setText("   ")
+    below = tab.devices.mapTo(tab, tab.devices.rect().topLeft()).y()
     qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
     assert tab.session.recorder is None
     assert "pseudonym" in tab.banner.text() and tab.banner.isVisibleTo(tab)
     assert "border" in tab.panel.subject.styleSheet()
     assert study.recordings() == []
+    tab.layout().activate()  # lay the tab out now, with the banner shown
+    assert tab.devices.mapTo(tab, tab.devices.rect().topLeft()).y() == below  # the banner pushed nothing down
+    # typing the subject answers the banner: it goes, and nothing moved for it
+    tab.panel.subject.clear()
+    qtbot.keyClicks(tab.panel.subject, "S01")
+    assert not tab.banner.isVisibleTo(tab) and "border" not in tab.panel.subject.styleSheet()
+    tab.layout().activate()
+    assert tab.devices.mapTo(tab, tab.devices.rect().topLeft()).y() == below
 
 
 def press_ctrl_r(qtbot, tab):
