@@ -95,13 +95,12 @@ class DevicePanel(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rows: dict[str, DeviceRow] = {}
-        self.summary = QLabel("")
+        self.summary = QLabel("")  # the line over the cards: the tab places it, beside its messages
         self.summary.setObjectName("devices-summary")
         self.summary.setToolTip("hover a device for its figures: rate, losses, clock")
         self.summary_level = ""
         self.grid = QGridLayout(self)
         self.grid.setContentsMargins(0, 0, 0, 0)
-        self.grid.setVerticalSpacing(3)
 
     def set_streams(self, names) -> None:
         for row in self.rows.values():
@@ -111,9 +110,8 @@ class DevicePanel(QWidget):
         for col, name in enumerate(names):
             row = DeviceRow(name)
             row.reconnect_requested.connect(self.reconnect_requested)
-            self.grid.addWidget(row, 1, col)
+            self.grid.addWidget(row, 0, col)
             self.rows[name] = row
-        self.grid.addWidget(self.summary, 0, 0, 1, max(1, len(names)))
 
     def show_health(self, health: dict[str, Health]) -> None:
         for name, h in health.items():

@@ -235,5 +235,6 @@ class SessionPanel(QWidget):
     def show_file(self, name: str) -> None:
         self.file.setText(name)
 
-    def show_last(self, text: str) -> None:
+    def show_last(self, text: str, details: str = "") -> None:
         self.last.setText(text)
+        self.last.setToolTip(details)

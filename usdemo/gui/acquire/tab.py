@@ -66,11 +66,11 @@ class AcquireTab(QWidget):
         top.addWidget(self.open_rig_button)
         top.addWidget(self.sim_rig_button)
 
-        # The banner keeps its band when hidden, so a message never pushes the view down.
+        # The band over the cards: the devices' one-line summary, and the message banner beside
+        # it. The band's height is fixed, so a message never pushes the view down.
         self.banner = QLabel("")
         self.banner.setObjectName("banner")
         self.banner.setWordWrap(True)
-        self.banner.setFixedHeight(2 * self.banner.fontMetrics().lineSpacing() + 12)
         policy = self.banner.sizePolicy()
         policy.setRetainSizeWhenHidden(True)
         self.banner.setSizePolicy(policy)
@@ -79,6 +79,13 @@ class AcquireTab(QWidget):
 
         self.devices = DevicePanel()
         self.devices.reconnect_requested.connect(lambda name: self._guard(self.session.reconnect, name))
+        band = QWidget()
+        band.setFixedHeight(2 * self.banner.fontMetrics().lineSpacing() + 12)
+        band_row = QHBoxLayout(band)
+        band_row.setContentsMargins(0, 0, 0, 0)
+        band_row.addWidget(self.devices.summary, 0, Qt.AlignVCenter)
+        band_row.addSpacing(16)
+        band_row.addWidget(self.banner, 1)
 
         self.video = VideoView()
         self.video.setMinimumSize(320, 240)
@@ -122,7 +129,7 @@ class AcquireTab(QWidget):
         layout = QVBoxLayout(self)
         layout.setContentsMargins(8, 6, 8, 6)
         layout.addLayout(top)
-        layout.addWidget(self.banner)
+        layout.addWidget(band)
         layout.addWidget(self.devices)
         layout.addLayout(middle, 1)
 
@@ -235,7 +242,7 @@ class AcquireTab(QWidget):
         last_size = s.last_status.file_bytes if s.last_status is not None else None
         self.panel.show_status(snap.recorder, snap.free_bytes, s.markers, snap.minutes_left, last_size)
         if state == "idle" and s.last_status is not None and not self.panel.last.text():
-            self.panel.show_last(self._summary(s.last_status))
+            self.panel.show_last(*self._summary(s.last_status))
         idle = rec is None and not s.busy
         self.devices.set_buttons_enabled(idle and s.acquisition is not None)
         self.open_rig_button.setEnabled(idle)
@@ -263,14 +270,17 @@ class AcquireTab(QWidget):
         self.pace_label.setText(f"preview slowed to {1000 / period:.0f} Hz: {reason}" if reason else "")
 
     @staticmethod
-    def _summary(status) -> str:
-        lines = [f"Last recording: {status.elapsed_s:.1f} s, {format_bytes(status.file_bytes)} ({status.stop_reason})"]
+    def _summary(status) -> tuple[str, str]:
+        """The last recording in two lines, and every stream's counts for the tooltip."""
+        head = f"Last recording: {status.elapsed_s:.1f} s, {format_bytes(status.file_bytes)} ({status.stop_reason})"
+        losses, counts = [], []
         for name, st in status.streams.items():
             unit = UNITS.get(name, "samples")
             lost = st.dropped + st.queue_drops
-            lines.append(f"{SHORT_NAMES.get(name, name)}: {st.written} {unit}, "
-                         + ("none lost" if lost == 0 else f"lost {lost}"))
-        return "\n".join(lines)
+            if lost:
+                losses.append(f"{SHORT_NAMES.get(name, name)} lost {lost} {unit[:-1] if lost == 1 else unit}")
+            counts.append(f"{SHORT_NAMES.get(name, name)}: {st.written} {unit} written, {lost} lost")
+        return head + "\n" + ("; ".join(losses) if losses else "nothing lost"), "\n".join(counts)
 
     def _show_roi(self) -> None:
         acq = self.session.acquisition
