@@ -55,7 +55,7 @@ def main() -> int:
 
     app = QApplication([sys.argv[0]])
     study = Study.open(Path(tempfile.mkdtemp(prefix="usdemo-tour-")) / "kidney-study")
-    window = MainWindow(study, simulated_config(video_size=(640, 480), video_fps=30.0))
+    window = MainWindow(study, simulated_config(video_size=(480, 360), video_fps=30.0))
     window.resize(1280, 800)
     window.show()
     window.activateWindow()
@@ -139,7 +139,7 @@ def main() -> int:
     QMessageBox.question = staticmethod(lambda *a, **k: QMessageBox.Yes)
     window.close()
     if args.json:
-        args.json.write_text(json.dumps({"commit": commit(), "rig": "simulated, 640x480 at 30 fps",
+        args.json.write_text(json.dumps({"commit": commit(), "rig": "simulated, 480x360 at 30 fps",
                                          "views": seen, "quit_no": alive}, indent=2))
     app.quit()
     return 0

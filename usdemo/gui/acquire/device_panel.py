@@ -7,7 +7,7 @@ The cards speak plainly ("30 frames/s · none lost · delay 0.4 ms"); the precis
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QPushButton, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QPushButton, QSizePolicy, QVBoxLayout, QWidget
 
 from usdemo.acquire.health import STREAM_TITLES, Health, overall
 
@@ -45,7 +45,10 @@ class DeviceRow(QFrame):
         self.light = StatusLight()
         self.title = QLabel(STREAM_TITLES.get(name, name))
         self.title.setStyleSheet("font-weight:bold; font-size:11pt;")
-        self.word = QLabel("OFF")
+        self.title.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)  # a narrow card clips the title,
+        self.title.setMinimumWidth(60)
+        self.word = QLabel("OFF")  # never the word
+        self.word.setSizePolicy(QSizePolicy.Minimum, QSizePolicy.Preferred)
         self.word.setStyleSheet("font-weight:bold; font-size:11pt;")
         self.detail = QLabel("")
         self.detail.setStyleSheet("font-family:'DejaVu Sans Mono',monospace;")
@@ -58,8 +61,7 @@ class DeviceRow(QFrame):
 
         head = QHBoxLayout()
         head.addWidget(self.light)
-        head.addWidget(self.title)
-        head.addStretch(1)
+        head.addWidget(self.title, 1)
         head.addWidget(self.word)
         body = QVBoxLayout(self)
         body.setContentsMargins(8, 6, 8, 6)

@@ -71,9 +71,6 @@ class AcquireTab(QWidget):
         self.banner = QLabel("")
         self.banner.setObjectName("banner")
         self.banner.setWordWrap(True)
-        policy = self.banner.sizePolicy()
-        policy.setRetainSizeWhenHidden(True)
-        self.banner.setSizePolicy(policy)
         self.banner.hide()
         self._banner_about = ""  # "subject" while the banner asks for the subject
 
@@ -83,9 +80,9 @@ class AcquireTab(QWidget):
         band.setFixedHeight(2 * self.banner.fontMetrics().lineSpacing() + 12)
         band_row = QHBoxLayout(band)
         band_row.setContentsMargins(0, 0, 0, 0)
-        band_row.addWidget(self.devices.summary, 0, Qt.AlignVCenter)
-        band_row.addSpacing(16)
-        band_row.addWidget(self.banner, 1)
+        self.devices.summary.setWordWrap(True)
+        band_row.addWidget(self.devices.summary, 2)
+        band_row.addWidget(self.banner, 3)
 
         self.video = VideoView()
         self.video.setMinimumSize(320, 240)
