@@ -5,7 +5,7 @@ Run under an X server (Xvfb is enough)::
     xvfb-run -s "-screen 0 1400x900x24" .venv/bin/python bench/tour_acquire.py --out docs/img --json tour.json
 
 It opens the window on a fresh study with the simulated rig, and with mouse and keyboard
-events: presses Record with no subject, types the subject, records, hovers the video card
+events: presses Record with no subject, types the subject, records, hovers the probe pose card
 (its tooltip holds the precise figures), stops, and answers "No" when the window asks
 whether to stop a second recording on quit. It saves a screenshot at each step
 (``acquire-*.png``) and writes what each view said (cards, summary line, form) with the
@@ -55,7 +55,7 @@ def main() -> int:
 
     app = QApplication([sys.argv[0]])
     study = Study.open(Path(tempfile.mkdtemp(prefix="usdemo-tour-")) / "kidney-study")
-    window = MainWindow(study, simulated_config(video_size=(480, 360), video_fps=30.0))
+    window = MainWindow(study, simulated_config(video_size=(320, 240), video_fps=30.0))
     window.resize(1280, 800)
     window.show()
     window.activateWindow()
@@ -115,10 +115,10 @@ def main() -> int:
     settle(args.record_s)
     shot("recording", f"{args.record_s:g} s into the recording: the form read-only, size and time left")
 
-    card = tab.devices.rows["video"]
+    card = tab.devices.rows["imu"]
     QTest.mouseMove(card, QPoint(card.width() // 2, card.height() // 2))
     QToolTip.showText(card.mapToGlobal(QPoint(card.width() // 2, card.height() // 2)), card.toolTip(), card)
-    shot("tooltip", "the video card's tooltip: the precise figures", screen=True)
+    shot("tooltip", "the probe pose card's tooltip: the precise figures", screen=True)
     QToolTip.hideText()
 
     QTest.mouseClick(panel.stop_button, Qt.LeftButton)
@@ -139,7 +139,7 @@ def main() -> int:
     QMessageBox.question = staticmethod(lambda *a, **k: QMessageBox.Yes)
     window.close()
     if args.json:
-        args.json.write_text(json.dumps({"commit": commit(), "rig": "simulated, 480x360 at 30 fps",
+        args.json.write_text(json.dumps({"commit": commit(), "rig": "simulated, 320x240 at 30 fps",
                                          "views": seen, "quit_no": alive}, indent=2))
     app.quit()
     return 0

@@ -52,8 +52,10 @@ class DeviceRow(QFrame):
         self.word.setStyleSheet("font-weight:bold; font-size:11pt;")
         self.detail = QLabel("")
         self.detail.setStyleSheet("font-family:'DejaVu Sans Mono',monospace;")
+        self.detail.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)  # a long line never widens the card
         self.error = QLabel("")
         self.error.setWordWrap(True)
+        self.error.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
         self.error.setStyleSheet(f"color:{COLOURS['bad']};")
         self.button = QPushButton("Reconnect")
         self.button.setToolTip("close and reopen this device (not during a recording)")
@@ -113,6 +115,7 @@ class DevicePanel(QWidget):
             row = DeviceRow(name)
             row.reconnect_requested.connect(self.reconnect_requested)
             self.grid.addWidget(row, 0, col)
+            self.grid.setColumnStretch(col, 1)  # the cards share the width equally
             self.rows[name] = row
 
     def show_health(self, health: dict[str, Health]) -> None:
