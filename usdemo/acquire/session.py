@@ -25,7 +25,7 @@ from usdemo.acquire.acquisition import Acquisition, StreamStatus
 from usdemo.acquire.recorder import Recorder, RecorderStatus
 from usdemo.acquire.rig import Rig, RigConfig, simulated_config
 from usdemo.errors import DeviceError, RecordingError, UsdemoError, describe
-from usdemo.acquire.health import SESSION, STREAM_TITLES, Health, HealthTracker
+from usdemo.acquire.health import SESSION, SHORT_NAMES, STREAM_TITLES, Health, HealthTracker, lost_words
 from usdemo.study import Study
 
 log = logging.getLogger(__name__)
@@ -283,9 +283,10 @@ class RigSession:
     def _recording_ended(self, rec: Recorder) -> None:
         self.recorder, self.stopping = None, False
         status = self.last_status = rec.status()
-        counts = ", ".join(f"{n} {s.written}" for n, s in status.streams.items())
-        lost = sum(s.dropped + s.queue_drops for s in status.streams.values())
-        text = f"saved {rec.path.name} ({status.elapsed_s:.1f} s: {counts}; {lost} lost; {status.stop_reason})"
+        losses = [lost_words(n, st.dropped + st.queue_drops, True).replace("lost", f"{SHORT_NAMES.get(n, n)} lost", 1)
+                  for n, st in status.streams.items() if st.dropped + st.queue_drops]
+        text = (f"saved {rec.path.name} ({status.elapsed_s:.1f} s, {status.file_bytes / 1e6:.1f} MB; "
+                f"{'; '.join(losses) if losses else 'nothing lost'}; {status.stop_reason})")
         if status.error:
             self.note("error", f"the recording stopped early: {status.error}; {rec.path.name} keeps what was written")
         else:
