@@ -268,16 +268,18 @@ class AcquireTab(QWidget):
 
     @staticmethod
     def _summary(status) -> tuple[str, str]:
-        """The last recording in two lines, and every stream's counts for the tooltip."""
-        head = f"Last recording: {status.elapsed_s:.1f} s, {format_bytes(status.file_bytes)} ({status.stop_reason})"
-        losses, counts = [], []
+        """The last recording in two short lines, and every stream's counts for the tooltip."""
+        head = f"Last recording: {status.elapsed_s:.1f} s, {format_bytes(status.file_bytes)}"
+        if status.stop_reason != "stopped by user":
+            head += f" ({status.stop_reason})"
+        losses, counts = [], [f"{status.stop_reason}"]
         for name, st in status.streams.items():
             unit = UNITS.get(name, "samples")
             lost = st.dropped + st.queue_drops
             if lost:
-                losses.append(f"{SHORT_NAMES.get(name, name)} lost {lost} {unit[:-1] if lost == 1 else unit}")
+                losses.append(f"{SHORT_NAMES.get(name, name)} {lost}")
             counts.append(f"{SHORT_NAMES.get(name, name)}: {st.written} {unit} written, {lost} lost")
-        return head + "\n" + ("; ".join(losses) if losses else "nothing lost"), "\n".join(counts)
+        return head + "\n" + ("lost: " + ", ".join(losses) if losses else "nothing lost"), "\n".join(counts)
 
     def _show_roi(self) -> None:
         acq = self.session.acquisition
