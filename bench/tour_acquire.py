@@ -40,6 +40,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="write what each view showed here")
     parser.add_argument("--record-s", type=float, default=6.0, help="length of the recording (default 6 s)")
     args = parser.parse_args()
+    source = commit()  # before the pictures are written over
     if os.environ.get("QT_QPA_PLATFORM", "xcb") != "xcb" or not os.environ.get("DISPLAY"):
         print("run this under an X server (e.g. xvfb-run); it shows a real window", file=sys.stderr)
         return 2
@@ -139,7 +140,7 @@ def main() -> int:
     QMessageBox.question = staticmethod(lambda *a, **k: QMessageBox.Yes)
     window.close()
     if args.json:
-        args.json.write_text(json.dumps({"commit": commit(), "rig": "simulated, 320x240 at 30 fps",
+        args.json.write_text(json.dumps({"commit": source, "rig": "simulated, 320x240 at 30 fps",
                                          "views": seen, "quit_no": alive}, indent=2))
     app.quit()
     return 0
