@@ -1,11 +1,15 @@
-"""One status light per device, with its live figures and a reconnect button."""
+"""One status light per device, a plain line over them all, and a reconnect button per device.
+
+The cards speak plainly ("30 frames/s · none lost · delay 0.4 ms"); the precise figures
+(both loss counters, the clock's offset, drift and residual delay) are each card's tooltip.
+"""
 
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QPushButton, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QPushButton, QSizePolicy, QVBoxLayout, QWidget
 
-from usdemo.acquire.health import STREAM_TITLES, Health
+from usdemo.acquire.health import STREAM_TITLES, Health, overall
 
 COLOURS = {"ok": "#1e9e3a", "warn": "#e8a000", "bad": "#d62828", "off": "#9aa0a6"}
 
@@ -41,12 +45,17 @@ class DeviceRow(QFrame):
         self.light = StatusLight()
         self.title = QLabel(STREAM_TITLES.get(name, name))
         self.title.setStyleSheet("font-weight:bold; font-size:11pt;")
-        self.word = QLabel("OFF")
+        self.title.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)  # a narrow card clips the title,
+        self.title.setMinimumWidth(60)
+        self.word = QLabel("OFF")  # never the word
+        self.word.setSizePolicy(QSizePolicy.Minimum, QSizePolicy.Preferred)
         self.word.setStyleSheet("font-weight:bold; font-size:11pt;")
         self.detail = QLabel("")
         self.detail.setStyleSheet("font-family:'DejaVu Sans Mono',monospace;")
+        self.detail.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)  # a long line never widens the card
         self.error = QLabel("")
         self.error.setWordWrap(True)
+        self.error.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
         self.error.setStyleSheet(f"color:{COLOURS['bad']};")
         self.button = QPushButton("Reconnect")
         self.button.setToolTip("close and reopen this device (not during a recording)")
@@ -54,8 +63,7 @@ class DeviceRow(QFrame):
 
         head = QHBoxLayout()
         head.addWidget(self.light)
-        head.addWidget(self.title)
-        head.addStretch(1)
+        head.addWidget(self.title, 1)
         head.addWidget(self.word)
         body = QVBoxLayout(self)
         body.setContentsMargins(8, 6, 8, 6)
@@ -79,6 +87,7 @@ class DeviceRow(QFrame):
         self.word.setText(health.word)
         self.detail.setText(health.detail)
         self.error.setText(health.error)
+        self.setToolTip(f"{STREAM_TITLES.get(self.name, self.name)}\n{health.figures}" if health.figures else "")
         self.button.setText("Connect" if health.word == "NOT CONNECTED" else "Reconnect")
 
 
@@ -90,6 +99,10 @@ class DevicePanel(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rows: dict[str, DeviceRow] = {}
+        self.summary = QLabel("")  # the line over the cards: the tab places it, beside its messages
+        self.summary.setObjectName("devices-summary")
+        self.summary.setToolTip("hover a device for its figures: rate, losses, clock")
+        self.summary_level = ""
         self.grid = QGridLayout(self)
         self.grid.setContentsMargins(0, 0, 0, 0)
 
@@ -102,12 +115,21 @@ class DevicePanel(QWidget):
             row = DeviceRow(name)
             row.reconnect_requested.connect(self.reconnect_requested)
             self.grid.addWidget(row, 0, col)
+            self.grid.setColumnStretch(col, 1)  # the cards share the width equally
             self.rows[name] = row
 
     def show_health(self, health: dict[str, Health]) -> None:
         for name, h in health.items():
             if name in self.rows:
                 self.rows[name].show_health(h)
+        level, text = overall({n: h for n, h in health.items() if n in self.rows})
+        if level != self.summary_level:
+            self.summary_level = level
+            colour = "#555" if level == "off" else COLOURS[level]
+            mark = {"ok": "✔ ", "warn": "▲ ", "bad": "✖ "}.get(level, "")
+            self.summary.setProperty("mark", mark)
+            self.summary.setStyleSheet(f"font-weight:bold; font-size:11pt; color:{colour};")
+        self.summary.setText(f"{self.summary.property('mark') or ''}{text}")
 
     def set_buttons_enabled(self, enabled: bool) -> None:
         for row in self.rows.values():
