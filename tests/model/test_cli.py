@@ -11,6 +11,7 @@ import cv2
 import pytest
 
 from usdemo.cli import _resolve
+from usdemo.commands.interop import add_parsers as add_export_parsers
 from usdemo.commands.model import add_parsers
 from usdemo.errors import ConfigError
 
@@ -19,11 +20,14 @@ TINY = ["--backbone", "small", "--image-size", "32", "--batch-size", "16"]
 
 def usdemo(*argv) -> int:
     parser = argparse.ArgumentParser(prog="usdemo")
-    add_parsers(parser.add_subparsers(dest="command"))
+    sub = parser.add_subparsers(dest="command")
+    add_parsers(sub)
+    add_export_parsers(sub)  # `export onnx` lives with the export family
     args = parser.parse_args([str(a) for a in argv])
     return _resolve(args.handler)(args)
 
 
+@pytest.mark.slow
 def test_train_then_evaluate_json(study, tmp_path, capsys):
     run = tmp_path / "run"
     assert usdemo("train", study, "--out", run, "--variant", "net2", "--epochs", "1", "--warm-start-epochs", "1",
@@ -48,6 +52,7 @@ def test_resume_through_the_cli(study, tmp_path, capsys):
         usdemo("train", study, "--out", run, "--resume", run / "last.pt", "--lr", "0.5")
 
 
+@pytest.mark.slow
 def test_ablate_writes_table_and_chart(study, tmp_path, capsys):
     out = tmp_path / "ablation"
     assert usdemo("ablate", study, "--runs", "2", "--out", out, "--variants", "net1", "net4",
@@ -56,9 +61,13 @@ def test_ablate_writes_table_and_chart(study, tmp_path, capsys):
     assert "| Net4 | S + [P, F] |" in printed and "| image only |" in printed
     summary = json.loads((out / "ablation.json").read_text())
     assert summary["summary"]["net4"]["val_accuracy"]["n"] == 2 and not summary["leaky"]
+    assert summary["split"] == "grouped k-fold by subject"
     rows = (out / "ablation.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 3
-    assert {r.split(",")[2] for r in rows[1:]} == {"s1", "s2"}  # run r holds out subject r
+    tested = [r.split(",")[2] for r in rows[1:]]
+    chosen_on = [r.split(",")[3] for r in rows[1:]]
+    assert len(set(tested)) == 2  # two folds, one test subject each
+    assert all(t != v for t, v in zip(tested, chosen_on))  # the checkpoint is chosen on another subject
     image = cv2.imread(str(out / "ablation.png"))
     assert image is not None and image.shape == (540, 960, 3) and image.std() > 10
 
@@ -70,7 +79,7 @@ def test_export_checks_against_onnxruntime(study, tmp_path, capsys):
     usdemo("train", study, "--out", run, "--epochs", "1", "--warm-start-epochs", "0", "--image-size", "64",
            "--backbone", "small", "--batch-size", "16")
     capsys.readouterr()
-    assert usdemo("export", run / "best.pt", tmp_path / "model.onnx") == 0
+    assert usdemo("export", "onnx", run / "best.pt", tmp_path / "model.onnx") == 0
     assert "onnxruntime matches PyTorch" in capsys.readouterr().out
     from usdemo.model.export import export_onnx
 
@@ -78,6 +87,7 @@ def test_export_checks_against_onnxruntime(study, tmp_path, capsys):
     assert result["max_abs_diff"] < 1e-4
 
 
+@pytest.mark.slow
 def test_usdemo_train_end_to_end(study, tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -29,7 +29,7 @@ from usdemo.guide.decision import Guide
 from usdemo.guide.geometry import Bound
 from usdemo.guide.phantom_env import EXECUTION_NOISE, START_DISTRIBUTION, START_KINDS, PhantomEnv
 from usdemo.guide.samplers import SAMPLERS, make_sampler
-from usdemo.guide.scoring import FunctionScorer, ModelScorer
+from usdemo.guide.scoring import FunctionScorer, ModelScorer, check_model_for_guidance
 from usdemo.jobs import Progress, should_stop
 
 
@@ -185,6 +185,7 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
         raise ConfigError("--starts and --steps must be >= 1")
     yield Progress("prepare", message="loading the model and the subjects")
     model, ckpt = load_model(cfg.checkpoint)
+    check_model_for_guidance(ckpt, cfg.checkpoint)
     names = [parse_sampler_spec(s, cfg.n)[0] for s in cfg.samplers]
     feasible = load_for_run(cfg.checkpoint) if any(n in ("paper", "gmm") for n in names) else None
     envs = {k: PhantomEnv(k, seed=cfg.seed, frame_size=cfg.frame_size, demo_seconds=cfg.demo_seconds) for k in cfg.subjects}

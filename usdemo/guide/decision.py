@@ -109,7 +109,10 @@ def load_guide(checkpoint: str | Path, sampler: str = "cem", n: int = 1000, boun
     from usdemo.guide.feasible import load_for_run
     from usdemo.model.checkpoint import load_model
 
+    from usdemo.guide.scoring import check_model_for_guidance
+
     model, ckpt = load_model(checkpoint)
+    check_model_for_guidance(ckpt, checkpoint)
     feasible = load_for_run(checkpoint) if sampler in ("paper", "gmm") else None
     scorer = ModelScorer(model, image_size=ckpt["architecture"].get("image_size"))
     return Guide(scorer, make_sampler(sampler, feasible, seed), bound, n, seed)

@@ -81,7 +81,8 @@ def from_frames(frames, rows: np.ndarray) -> FeasibleSet:
     """The sets from rows of a :class:`usdemo.model.data.LabelledFrames` (the training rows)."""
     rows = np.asarray(rows, dtype=np.int64)
     subjects = sorted(set(frames.subject[rows].tolist())) if len(rows) else []
-    return FeasibleSet(frames.pose[rows], frames.wrench[rows], frames.label[rows], tuple(subjects))
+    # the sets hold measured 6-axis wrenches (a force-reference column, if any, is the model's input, not a pose)
+    return FeasibleSet(frames.pose[rows], frames.wrench[rows, :6], frames.label[rows], tuple(subjects))
 
 
 def write_for_run(out: str | Path, frames, train_rows: np.ndarray) -> Path:

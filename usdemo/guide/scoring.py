@@ -51,6 +51,15 @@ def image_tensor(image: np.ndarray, size: int) -> torch.Tensor:
     return torch.from_numpy(pixels).float().div_(255.0)
 
 
+def check_model_for_guidance(ckpt: dict, checkpoint) -> None:
+    """Guidance proposes 6-axis wrenches; a model that also takes a force-reference input is refused."""
+    from usdemo.errors import ConfigError
+
+    if (ckpt.get("config") or {}).get("force_reference"):
+        raise ConfigError(f"{checkpoint}: this model also takes the recording's force reference as input, which "
+                          "guidance does not supply; guide with a model trained without --force-reference")
+
+
 class ModelScorer(Scorer):
     """The learned Q: p(good) of a :class:`QualityNet`, one embedding per image."""
 
