@@ -104,6 +104,9 @@ def training_data(statuses: list[RecordingStatus], split: str) -> list[str]:
     if split in ("subject", "kfold") and len(subjects) < 2:
         raise ConfigError(f"all labelled recordings are of one subject ({next(iter(subjects))}); a per-subject split "
                           "needs two: add recordings of another subject")
+    if split == "kfold" and len(subjects) < 3:
+        raise ConfigError(f"k-fold by subject needs three subjects (train, checkpoint choice, test); the labelled "
+                          f"recordings have {len(subjects)}: add recordings of another subject, or hold out one subject")
     return [str(s.path) for s in usable]
 
 
@@ -175,7 +178,13 @@ class RunSummary:
         return {"variant": c.get("variant"), "backbone": c.get("backbone"), "image size": size,
                 "warm epochs": warm, "epochs": c.get("epochs"), "lr": c.get("lr"), "batch": c.get("batch_size"),
                 "split": c.get("split"), "validation": ", ".join(self.split.get("val_subjects", [])) or "-",
+                "test": ", ".join(self.split.get("test_subjects", [])) or "-",
                 "seed": c.get("seed"), "pretrained": Path(c["pretrained"]).name if c.get("pretrained") else "-"}
+
+    def test(self) -> dict:
+        """The chosen model on the held-out test subjects (scored once), {} when the run had none."""
+        t = self.report.get("test") or {}
+        return {k: t.get(k) for k in ("accuracy", "balanced_accuracy", "roc_auc", "f1")}
 
     def best(self) -> dict:
         """The best model's validation metrics (report.json), else the newest epoch's."""
@@ -377,22 +386,23 @@ class TrainingClock:
         return ", ".join(parts)
 
 
-def kfold_job(base, stop=None):
-    """k-fold by subject with one subject per fold (leave-one-subject-out): a run per fold under
-    ``base.out/fold-NN``, the frames read once; returns the FitResults."""
-    from usdemo.model.ablation import _tagged
-    from usdemo.model.splits import leave_one_subject_out
+def kfold_job(base, folds: int = 5, stop=None):
+    """k-fold by subject: in each fold the fold's subjects are the test set (scored once, at the end) and
+    some of the other subjects choose the checkpoint (usdemo.model.ablation.make_folds); a run per fold
+    under ``base.out/fold-NN-<test subjects>``, the frames read once; returns the FitResults."""
+    from usdemo.model.ablation import _tagged, make_folds
     from usdemo.model.train import fit, prepare_data
 
     if not base.out:
         raise ConfigError("k-fold training needs an output folder")
     base = base.replace(split="subject").validated()
     prepared = yield from prepare_data(base)
-    folds = leave_one_subject_out(prepared.frames.subject)
+    folds = make_folds(prepared.frames.subject, "kfold", folds, base.seed)
     results = []
     for k, fold in enumerate(folds):
-        held = fold.val_subjects[0]
-        cfg = base.replace(val_subject=held, out=str(Path(base.out) / f"fold-{k + 1:02d}-{held}"))
+        held = "+".join(fold.test_subjects)
+        cfg = base.replace(val_subject=",".join(fold.val_subjects), test_subjects=",".join(fold.test_subjects),
+                           out=str(Path(base.out) / f"fold-{k + 1:02d}-{held}"))
         result = yield from _tagged(fit(cfg, stop, prepared), f"fold {k + 1}/{len(folds)}")
         results.append(result)
         if result.stopped:

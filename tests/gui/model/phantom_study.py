@@ -1,4 +1,4 @@
-"""A tiny study made with the phantom, for the Model tab's tests: two subjects, 12 s each, labelled by
+"""A tiny study made with the phantom, for the Model tab's tests: three subjects, 12 s each, labelled by
 three simulated annotators and merged (one recording left unlabelled), and one tiny trained run."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 from usdemo.study import Study
 
 
-def make_study(root: Path, subjects=(1, 3), seconds: float = 12.0, size=(64, 64), fps: float = 3.0,
+def make_study(root: Path, subjects=(1, 2, 3), seconds: float = 12.0, size=(64, 64), fps: float = 3.0,
                unlabelled: bool = True) -> Study:
     from usdemo.annotate import LabelStore, RecordingRef, VoteRule, merge_and_save
     from usdemo.jobs import run_to_end

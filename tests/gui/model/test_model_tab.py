@@ -9,6 +9,7 @@ import torch
 from PySide6.QtCore import Qt, QTimer
 
 from usdemo.cli import main
+from usdemo.gui.model.runs_view import COLUMNS
 from usdemo.gui.model.tab import ModelTab
 
 TIMEOUT_MS = 120_000
@@ -79,7 +80,7 @@ def test_train_stop_resume_from_the_buttons_with_curves_and_a_responsive_window(
     assert view.curves.points("val_accuracy") == 2  # the epochs before the stop and after the resume
     tab.runs.refresh()
     row = [r for r in range(tab.runs.table.rowCount()) if tab.runs.table.item(r, 0).text() == out.name][0]
-    assert tab.runs.table.item(row, 11).text().startswith("finished")
+    assert tab.runs.table.item(row, COLUMNS.index("status")).text().startswith("finished")
 
 
 def test_errors_a_researcher_can_make_are_said_in_the_tab(qtbot, study, tmp_path):
@@ -193,11 +194,11 @@ def test_ablation_launch_watch_table_and_chart(qtbot, study):
     _tiny(tab.train.form, epochs=1)
     tab.show_view("ablation")
     view = tab.ablation
-    view.runs.setValue(1)
+    view.runs.setValue(3)  # three folds by subject: each tests one, one more chooses the checkpoint
     qtbot.mouseClick(view.launch, Qt.LeftButton)
-    assert view.stop_button.isEnabled() and view.progress.maximum() == 4  # Net1-Net4, no warm start
+    assert view.stop_button.isEnabled() and view.progress.maximum() == 12  # Net1-Net4 per fold, no warm start
     qtbot.waitUntil(lambda: view.worker is None, timeout=TIMEOUT_MS)
     assert view.status.text() == "ablation finished"
-    assert view.log.count() == 4 and view.progress.value() == 4
+    assert view.log.count() == 12 and view.progress.value() == 12
     assert [view.table.item(r, 0).text() for r in range(view.table.rowCount())] == ["Net1", "Net2", "Net3", "Net4"]
     assert view.chart.pixmap() is not None and not view.chart.pixmap().isNull()

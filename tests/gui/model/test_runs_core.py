@@ -19,9 +19,9 @@ def test_recording_statuses_say_where_labels_come_from(study):
     sim = statuses["SIM-01_scan.h5"]
     assert sim.usable and sim.source == "merged" and sim.annotators == 3
     assert sim.good + sim.bad + sim.undecided == sim.n_frames
-    assert list(core.by_subject(list(statuses.values()))) == ["EXT-01", "SIM-01", "SIM-03"]
+    assert list(core.by_subject(list(statuses.values()))) == ["EXT-01", "SIM-01", "SIM-02", "SIM-03"]
     data = core.training_data(list(statuses.values()), "subject")
-    assert sorted(p.rsplit("/", 1)[-1] for p in data) == ["SIM-01_scan.h5", "SIM-03_scan.h5"]
+    assert sorted(p.rsplit("/", 1)[-1] for p in data) == ["SIM-01_scan.h5", "SIM-02_scan.h5", "SIM-03_scan.h5"]
 
 
 def test_training_data_errors_say_what_to_do(study):
@@ -103,11 +103,15 @@ def test_replay_decision_is_the_cli_decision_in_any_order(study):
     replay.close()
 
 
-def test_kfold_trains_one_run_per_subject_held_out(study):
+def test_kfold_tests_each_subject_once_and_chooses_checkpoints_on_others(study):
     from phantom_study import tiny_config
 
-    cfg = tiny_config(study, study.runs_dir / "folds").replace(epochs=1, warm_start_epochs=0, max_steps=1)
-    results = run_to_end(core.kfold_job(cfg))
-    assert [r.split["val_subjects"] for r in results] == [["SIM-01"], ["SIM-03"]]
-    labels = sorted(r.name for r in core.list_runs(study.runs_dir) if r.name.startswith("folds/"))
-    assert labels == ["folds/fold-01-SIM-01", "folds/fold-02-SIM-03"]
+    cfg = tiny_config(study, study.runs_dir / "folds").replace(epochs=1, warm_start_epochs=0, max_steps=1,
+                                                               val_subject=None)
+    results = run_to_end(core.kfold_job(cfg, folds=3))
+    tested = [r.split["test_subjects"] for r in results]
+    assert sorted(sum(tested, [])) == ["SIM-01", "SIM-02", "SIM-03"]
+    for r in results:
+        assert not set(r.split["val_subjects"]) & set(r.split["test_subjects"])
+    runs = [r for r in core.list_runs(study.runs_dir) if r.name.startswith("folds/")]
+    assert len(runs) == 3 and all(r.test()["accuracy"] is not None for r in runs)

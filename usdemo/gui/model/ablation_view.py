@@ -34,9 +34,10 @@ class AblationView(QWidget):
         self.worker: JobWorker | None = None
         self.ablations: list[core.AblationSummary] = []
         self.runs = QSpinBox()
-        self.runs.setRange(1, 50)
+        self.runs.setRange(2, 50)
         self.runs.setValue(5)
-        self.runs.setToolTip("Runs per model; run r holds out subject r (leave-one-subject-out), seed + r (paper: 5)")
+        self.runs.setToolTip("k-fold by subject: each fold's subjects are tested once, other subjects choose the "
+                             "checkpoint; every model is trained once per fold (the paper trains each net 5 times)")
         self.launch = QPushButton("Launch ablation")
         self.launch.setToolTip("Uses the backbone, size, epochs, lr and batch chosen in the Train view")
         self.launch.clicked.connect(self.start)
@@ -55,7 +56,7 @@ class AblationView(QWidget):
         self.chart.setAlignment(Qt.AlignCenter)
         self.chart.setMinimumHeight(260)
         row = QHBoxLayout()
-        row.addWidget(QLabel("Runs per model"))
+        row.addWidget(QLabel("Folds"))
         row.addWidget(self.runs)
         row.addWidget(self.launch)
         row.addWidget(self.stop_button)
@@ -112,13 +113,13 @@ class AblationView(QWidget):
             self.status.setText(str(exc))
             self.message.emit("error", str(exc))
             return
-        runs = self.runs.value()
+        folds = min(self.runs.value(), len({s.subject for s in self.train_view.statuses if s.usable}))
         per_run = len(VARIANTS) + (1 if base.warm_epochs else 0)
-        self.total, self.done = runs * per_run, 0
+        self.total, self.done = folds * per_run, 0
         self.progress.setRange(0, self.total)
         self.progress.setValue(0)
         self.log.clear()
-        self.worker = JobWorker(lambda stop: ablate(base, runs=runs, stop=stop), "ablation", self)
+        self.worker = JobWorker(lambda stop: ablate(base, folds=folds, stop=stop), "ablation", self)
         self.worker.progress.connect(self._progress)
         self.worker.finished.connect(self._finished)
         self.worker.failed.connect(self._failed)

@@ -25,7 +25,7 @@ from usdemo.gui.worker import JobWorker
 from usdemo.model import runs as core
 
 COLUMNS = ["run", "model", "backbone", "size", "epochs", "lr", "batch", "validation", "val acc.", "val bal. acc.",
-           "val ROC-AUC", "status"]
+           "val ROC-AUC", "test", "test acc.", "test bal. acc.", "status"]
 
 
 class RunsView(QWidget):
@@ -102,10 +102,10 @@ class RunsView(QWidget):
         self.runs = core.list_runs(self.study.runs_dir)
         rows = []
         for r in self.runs:
-            s, b = r.settings(), r.best()
+            s, b, t = r.settings(), r.best(), r.test()
             rows.append([r.name, s["variant"], s["backbone"], s["image size"], f"{s['warm epochs']}+{s['epochs']}",
                          s["lr"], s["batch"], s["validation"], b["accuracy"], b["balanced_accuracy"], b["roc_auc"],
-                         r.status()])
+                         s["test"], t["accuracy"], t["balanced_accuracy"], r.status()])
         self.table.blockSignals(True)
         fill_table(self.table, COLUMNS, rows)
         self.table.blockSignals(False)

@@ -18,7 +18,7 @@ from usdemo.model.ablation import MODEL_INPUTS, MODEL_TITLES
 from usdemo.model.config import TrainConfig
 from usdemo.model.network import BACKBONES, IMAGE_ONLY, VARIANTS
 
-SPLITS = (("subject", "held-out subject"), ("kfold", "k-fold by subject (each subject held out once)"))
+SPLITS = (("subject", "held-out subject"), ("kfold", "k-fold by subject (test subjects held out per fold)"))
 BACKBONE_HELP = {"vgg16": "VGG-16 as in the paper (224 px; slow on a CPU)",
                  "vgg16_bn": "VGG-16 with batch norm (224 px)",
                  "small": "VGG-16's layers at 1/8 of the channels (64 px): trains on a laptop CPU"}
@@ -35,7 +35,12 @@ class TrainForm(QWidget):
         self.split.setToolTip("Frames of one scan are near copies: split by subject so validation is honest")
         self.val_subject = QComboBox()
         self.val_subject.setToolTip("The subject whose frames are only used for validation")
-        self.split.currentIndexChanged.connect(lambda _: self.val_subject.setEnabled(self.split.currentData() == "subject"))
+        self.folds = QSpinBox()
+        self.folds.setRange(2, 50)
+        self.folds.setValue(5)
+        self.folds.setEnabled(False)
+        self.folds.setToolTip("k: each fold's subjects are tested once; other subjects choose its checkpoint")
+        self.split.currentIndexChanged.connect(self._split_changed)
         self.variant = QComboBox()
         for key in (*VARIANTS, IMAGE_ONLY):
             self.variant.addItem(f"{MODEL_TITLES[key]}: {MODEL_INPUTS[key]}", key)
@@ -73,6 +78,7 @@ class TrainForm(QWidget):
         self.device.setToolTip("auto: a GPU when there is one, else the CPU")
         form.addRow("Split", self.split)
         form.addRow("Validation subject", self.val_subject)
+        form.addRow("Folds", self.folds)
         form.addRow("Model", self.variant)
         form.addRow("Backbone", self.backbone)
         form.addRow("Image size", self.image_size)
@@ -90,6 +96,11 @@ class TrainForm(QWidget):
         box.setValue(value)
         box.setToolTip(tip)
         return box
+
+    def _split_changed(self) -> None:
+        kfold = self.split.currentData() == "kfold"
+        self.val_subject.setEnabled(not kfold)
+        self.folds.setEnabled(kfold)
 
     def set_backbone(self, name: str) -> None:
         self.backbone.setCurrentIndex(list(BACKBONES).index(name))

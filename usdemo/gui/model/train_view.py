@@ -153,8 +153,8 @@ class TrainView(QWidget):
             self._fail(str(exc))
             return
         if self.form.split_kind == "kfold":
-            folds = len({s.subject for s in self.statuses if s.usable})
-            self._start(lambda stop: core.kfold_job(cfg, stop), out, (cfg.warm_epochs + cfg.epochs) * folds, cfg.batch_size)
+            k = min(self.form.folds.value(), len({s.subject for s in self.statuses if s.usable}))
+            self._start(lambda stop: core.kfold_job(cfg, k, stop), out, (cfg.warm_epochs + cfg.epochs) * k, cfg.batch_size)
         else:
             self._start(lambda stop: core.train_job(cfg, stop), out, cfg.warm_epochs + cfg.epochs, cfg.batch_size)
 
