@@ -3,7 +3,8 @@
 Layout (created on demand)::
 
     STUDY/
-      study.json        name, created, format version
+      study.json        name, created, format version, and the roster of annotators
+                        and adjudicators (usdemo.annotate.roster) once one is made
       recordings/       one HDF5 file per scanning session (never modified)
       labels/           per recording (by session id) each annotator's journal and the merge
       runs/             model training runs (checkpoints, metrics)
@@ -81,6 +82,29 @@ class Study:
     @property
     def runs_dir(self) -> Path:
         return self.root / "runs"
+
+    # -- the roster ------------------------------------------------------------------------
+    def _info(self) -> dict:
+        try:
+            return json.loads((self.root / STUDY_FILE).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{self.root / STUDY_FILE}: unreadable study file ({exc}); restore it") from None
+
+    def roster(self):
+        """Who labels this study and in which role (a Roster), or None for a study made without one."""
+        from usdemo.annotate.roster import Roster
+
+        record = self._info().get("roster")
+        return None if record is None else Roster.from_record(record)
+
+    def save_roster(self, roster) -> None:
+        """Write ``roster`` into study.json (atomically; the other keys are kept)."""
+        info = self._info()
+        info["roster"] = roster.to_record()
+        meta = self.root / STUDY_FILE
+        tmp = meta.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        os.replace(tmp, meta)
 
     # -- recordings ------------------------------------------------------------------------
     def recordings(self) -> list[Path]:

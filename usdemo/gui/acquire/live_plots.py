@@ -18,13 +18,11 @@ import time
 import numpy as np
 import pyqtgraph as pg
 
+from usdemo.gui.palette import ANGLE_COLOURS, FORCE_COLOURS, QUAT_COLOURS, TORQUE_COLOURS
 from usdemo.quaternion import ANGLE_NAMES, pose_angles
 
 WINDOW_S = 10.0
 PLOT_BINS = 600  # min/max pairs across the window: more than the plot's width in pixels
-RGB = ("#d62728", "#2ca02c", "#1f77b4")  # x, y, z as on every axis triad
-QUAT_COLOURS = ("#444444",) + RGB
-ANGLE_COLOURS = ("#7b2cbf",) + RGB[:2]  # tilt, roll, pitch: the same in the Annotate tab
 
 
 def peak_decimate(t_ns: np.ndarray, y: np.ndarray, bin_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -99,8 +97,8 @@ class LivePlots(pg.GraphicsLayoutWidget):
         self.ci.setContentsMargins(2, 2, 8, 2)
         self.ci.setSpacing(2)
         spec = [
-            ("force", "Force", "N", ("Fx", "Fy", "Fz"), RGB, None, False),
-            ("torque", "Torque", "N·m", ("Tx", "Ty", "Tz"), RGB, None, False),
+            ("force", "Force", "N", ("Fx", "Fy", "Fz"), FORCE_COLOURS, None, False),
+            ("torque", "Torque", "N·m", ("Tx", "Ty", "Tz"), TORQUE_COLOURS, None, False),
             ("quat", "Pose", "quaternion", ("w", "x", "y", "z"), QUAT_COLOURS, (-1.0, 1.0), False),
             ("angles", "Angles", "deg", ANGLE_NAMES, ANGLE_COLOURS, None, True),
         ]

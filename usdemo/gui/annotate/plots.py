@@ -1,7 +1,10 @@
 """Force and pose plots under the frame, following the Annotate tab's cursor.
 
 Force is Fx, Fy, Fz in the probe frame; pose is tilt, roll and pitch in degrees, the one
-angle convention of :mod:`usdemo.quaternion` that the Acquire tab shows live too.
+angle convention of :mod:`usdemo.quaternion` that the Acquire tab shows live too, in the
+same colours (:mod:`usdemo.gui.palette`). Each plot names its curves in a title line above
+it and keeps a short axis title, so the titles never run into each other however low the
+user drags the splitter; below a readable height the splitter stops.
 
 The plots show a window of a few seconds around the cursor. Only that window's samples
 are read (by the frame cache's worker, off the GUI thread), with some margin either
@@ -14,23 +17,25 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import Signal
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import QGraphicsItem
 
-from usdemo.gui.acquire.live_plots import ANGLE_COLOURS
+from usdemo.gui.palette import ANGLE_COLOURS, FORCE_COLOURS, MARKER_COLOUR
 from usdemo.quaternion import ANGLE_NAMES
 from usdemo.recording.frame_cache import SignalWindow
 
 DEFAULT_WINDOW_S = 10.0
-FORCE_CURVES = (("Fx", "#1f77b4"), ("Fy", "#2ca02c"), ("Fz", "#d62728"))
+FORCE_CURVES = tuple(zip(("Fx", "Fy", "Fz"), FORCE_COLOURS))
 POSE_CURVES = tuple(zip(ANGLE_NAMES, ANGLE_COLOURS))
 AXIS_PEN = "#505050"
 AXIS_WIDTH = 58  # both plots' left axes equally wide, so their time axes line up
+MIN_PLOT_HEIGHT = 110  # px per plot: below this its axis numbers crowd each other
+POSE_CONVENTION = "tilt of the probe axis from vertical, then roll (about x) and pitch (about y), z-y-x Euler"
 
 
-def _coloured(curves, unit: str) -> str:
-    names = " ".join(f"<span style='color:{colour}'>{name}</span>" for name, colour in curves)
-    return f"{names} {unit}"
+def _title(what: str, curves, unit: str) -> str:
+    names = "&nbsp;&nbsp;".join(f"<span style='color:{colour}'><b>{name}</b></span>" for name, colour in curves)
+    return f"<b>{what}</b> <span style='color:#555'>({unit})</span>&nbsp;&nbsp;{names}"
 
 
 class SignalPlots(pg.GraphicsLayoutWidget):
@@ -52,11 +57,16 @@ class SignalPlots(pg.GraphicsLayoutWidget):
         self.pose.setXLink(self.force)
         self.curves: dict[str, list[pg.PlotDataItem]] = {}
         self.lines = []
-        for plot, name, label, curves in (
-            (self.force, "ft", _coloured(FORCE_CURVES, "(N)"), FORCE_CURVES),
-            (self.pose, "imu", _coloured(POSE_CURVES, "(°)"), POSE_CURVES),
+        self.marker_lines: list[tuple[pg.PlotItem, pg.InfiniteLine]] = []
+        self.setMinimumHeight(2 * MIN_PLOT_HEIGHT)
+        self.setToolTip(f"force in the probe frame; pose angles: {POSE_CONVENTION}")
+        for plot, name, title, axis, curves in (
+            (self.force, "ft", _title("Force", FORCE_CURVES, "N"), "force (N)", FORCE_CURVES),
+            (self.pose, "imu", _title("Pose", POSE_CURVES, "°"), "angle (°)", POSE_CURVES),
         ):
-            plot.setLabel("left", label)
+            plot.setTitle(title, size="9pt")
+            plot.titleLabel.setMinimumWidth(0)
+            plot.setLabel("left", axis)
             plot.getAxis("left").setWidth(AXIS_WIDTH)
             plot.setMenuEnabled(False)
             plot.hideButtons()
@@ -99,6 +109,20 @@ class SignalPlots(pg.GraphicsLayoutWidget):
         self.notice.setPos(0, 0)
         self.force.setXRange(0.0, min(self.window_s, self._duration), padding=0)
         self._range_changed(None, self.visible_range())
+
+    def set_markers(self, markers) -> None:
+        """Markers set while recording: ``(t_s, text)`` each, a labelled dashed line in both plots."""
+        for plot, line in self.marker_lines:
+            plot.removeItem(line)
+        self.marker_lines = []
+        pen = pg.mkPen(MARKER_COLOUR, width=1.2, style=Qt.PenStyle.DashLine)
+        for t, text in markers:
+            for k, plot in enumerate((self.force, self.pose)):
+                line = pg.InfiniteLine(pos=float(t), angle=90, movable=False, pen=pen,
+                                       label=text if k == 0 else None,
+                                       labelOpts={"position": 0.92, "color": MARKER_COLOUR, "anchors": [(0, 1), (0, 1)]})
+                plot.addItem(line, ignoreBounds=True)
+                self.marker_lines.append((plot, line))
 
     def set_cursor(self, t: float) -> None:
         """Move the cursor lines; page the view when the cursor leaves it."""
