@@ -45,7 +45,7 @@ def test_looking_leaves_no_journal_and_the_first_label_creates_it(study):
 def test_review_edits_the_decisions_and_saves_the_merge(study):
     ws = AnnotationWorkspace(study)
     open_first(ws)
-    with pytest.raises(UsdemoError, match="type your name"):
+    with pytest.raises(UsdemoError, match="pick your name"):
         ws.start_review()
     ws.set_annotator("ana")
     ws.editable_session().label(BAD, advance=False)

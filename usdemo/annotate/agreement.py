@@ -115,6 +115,43 @@ def krippendorff_alpha(matrix: np.ndarray) -> float | None:
     return _quiet(krippendorff.alpha, reliability_data=data, level_of_measurement="nominal", value_domain=[BAD, GOOD])
 
 
+# What each figure says, in plain words (the CLI report and the review panel both show these).
+MEANINGS = {
+    "raw_agreement": "share of annotator pairs giving a frame the same label",
+    "fleiss_kappa": "agreement beyond chance, over frames everyone labelled (1 perfect, 0 chance)",
+    "krippendorff_alpha": "agreement beyond chance, missing labels allowed (above 0.8 reliable, below 0.67 doubtful)",
+    "gwet_ac1": "agreement beyond chance that stays fair when most frames are one class (1 perfect, 0 chance)",
+}
+TERMS = {
+    "raw_agreement": "raw agreement",
+    "fleiss_kappa": "Fleiss' kappa",
+    "krippendorff_alpha": "Krippendorff's alpha",
+    "gwet_ac1": "Gwet's AC1",
+}
+
+
+def strength(value: float | None) -> str:
+    """A chance-corrected statistic in words (Landis & Koch's bands, the usual reading)."""
+    if value is None:
+        return "cannot be computed on these labels"
+    for limit, word in ((0.0, "no better than chance"), (0.2, "slight"), (0.4, "fair"), (0.6, "moderate"), (0.8, "substantial")):
+        if value <= limit:
+            return word
+    return "almost perfect"
+
+
+def summary_lines(report: dict) -> list[tuple[str, float | None, str]]:
+    """(term, value, plain meaning) for the headline figures of an :func:`agreement_report`."""
+    out = []
+    for key, term in TERMS.items():
+        value = report.get(key)
+        meaning = MEANINGS[key]
+        if key != "raw_agreement":
+            meaning = f"{strength(value)}: {meaning}"
+        out.append((term, value, meaning))
+    return out
+
+
 def pair_key(a: str, b: str) -> str:
     # '/' cannot occur in an annotator name, so the key splits back unambiguously.
     return f"{a}/{b}"

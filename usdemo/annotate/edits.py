@@ -113,9 +113,13 @@ class LabelHistory:
         self.undo_stack.append(edit)
         return edit
 
-    def replay(self, op: dict) -> Edit:
-        """Apply one journal op; raises ValueError if it does not fit the history."""
+    def replay(self, op: dict) -> Edit | None:
+        """Apply one journal op; raises ValueError if it does not fit the history.
+
+        A ``review`` op (review mode was opened) changes no label: None."""
         kind = op["kind"]
+        if kind == "review":
+            return None
         if kind in ("undo", "redo"):
             stack = self.undo_stack if kind == "undo" else self.redo_stack
             top = stack[-1].op_id if stack else None

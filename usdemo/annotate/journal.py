@@ -25,7 +25,7 @@ from usdemo.errors import UsdemoError
 FORMAT = "usdemo-labels"
 FORMAT_VERSION = 1
 ROLES = ("annotator", "adjudicator")
-OP_KINDS = ("set", "clear", "batch", "undo", "redo")
+OP_KINDS = ("set", "clear", "batch", "undo", "redo", "review")  # review: who opened review mode, and when (t)
 
 
 class LabelError(UsdemoError):

@@ -24,6 +24,18 @@ from usdemo.annotate.store import LabelStore, RecordingRef
 from usdemo.runs import find_runs
 
 SAID = {1: "1", 0: "0", -1: "–"}
+# What each merge outcome means, in words a clinician reads; the precise term stays in tooltips.
+PLAIN_SOURCE = {
+    "unanimous": "everyone agrees",
+    "majority": "most votes agree",
+    "tie": "votes split evenly",
+    "too-few-votes": "not enough votes yet",
+    "incomplete": "someone has not labelled it",
+    "adjudicated": "decided by the adjudicator",
+    "adjudicators-disagree": "adjudicators disagree",
+    "dawid-skene": "weighted by each annotator's accuracy",
+    "uncertain": "too uncertain to decide",
+}
 
 
 @dataclass(frozen=True)
@@ -106,6 +118,20 @@ class ReviewData:
             return np.zeros(self.ref.n_frames, dtype=bool)
         voted = (self.vote.n_good + self.vote.n_bad) > 0
         return self.vote.disputed | ((self.vote.labels == UNDECIDED) & voted)
+
+    @property
+    def open_runs(self) -> list[Disagreement]:
+        """Disagreements still waiting for a decision: not decided, and not settled by the vote."""
+        return [d for d in self.disagreements if not d.decided and d.merged == UNDECIDED]
+
+    def agreement(self) -> dict | None:
+        """The agreement report of the votes (as ``usdemo labels report`` gives it), or None
+        when fewer than two people voted."""
+        from usdemo.annotate.agreement import agreement_report
+
+        if len(self.names) < 2:
+            return None
+        return agreement_report(self.matrix, self.names)
 
     @property
     def merged_labels(self) -> np.ndarray:

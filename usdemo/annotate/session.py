@@ -129,11 +129,16 @@ class AnnotationSession:
         self._hold = (min(start, self._cursor), max(stop, self._cursor + 1), value)
         self.pending_changed.emit(self._hold)
 
-    def end_hold(self) -> int | None:
-        """Key released: the whole run becomes one saved action (one undo)."""
+    def end_hold(self, last: int | None = None) -> int | None:
+        """Key released: the whole run becomes one saved action (one undo).
+
+        ``last``: the frame the key came up on, when the cursor has moved on since (the
+        view waits a moment to tell a release from the keyboard's auto-repeat)."""
         if self._hold is None:
             return None
         start, stop, value = self._hold
+        if last is not None:
+            stop = max(min(stop, int(last) + 1), start + 1)
         self._hold = None
         self.pending_changed.emit(None)
         return self.labels.set_range(start, stop, value, source="hold")

@@ -138,6 +138,15 @@ class AnnotatorLabels:
         good, bad = int(np.count_nonzero(lab == GOOD)), int(np.count_nonzero(lab == BAD))
         return {"good": good, "bad": bad, "labelled": good + bad, "total": int(lab.size)}
 
+    @property
+    def reviews(self) -> list[dict]:
+        """The times this person opened review mode on the recording (journal ops, oldest first)."""
+        return [op for op in self._ops if op.get("kind") == "review"]
+
+    def note_review(self) -> dict:
+        """Record in the journal that this person opened review mode now (who and when)."""
+        return self._require_writable().append({"kind": "review"})
+
     def _require_writable(self) -> Journal:
         if not self.writable:
             raise LabelError(f"labels of {self.name} were opened read-only; open them for labelling to change them")

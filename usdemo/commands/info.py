@@ -51,6 +51,8 @@ def format_summary(summary: dict) -> str:
     ev = summary["events"]
     kinds = ", ".join(f"{k} {v}" for k, v in sorted(ev["by_kind"].items()))
     lines.append(f"  events   {ev['count']}" + (f" ({kinds})" if kinds else ""))
+    for m in summary.get("markers", []):
+        lines.append(f"  marker   {m['t_s']:8.2f} s  {m['text']}")
     if summary.get("simulated"):
         lines.append("  simulated: ground truth under /sim")
     return "\n".join(lines)

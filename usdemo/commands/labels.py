@@ -125,10 +125,12 @@ def run_report(args) -> int:
         return 0
     scope = args.recordings[0] if len(args.recordings) == 1 else f"{len(args.recordings)} recordings pooled"
     print(f"agreement, {scope}: {report['n_frames_pairable']} frames with >= 2 labels of {report['n_frames']}")
-    print(f"  raw agreement       {_fmt(report['raw_agreement'])}   (all agree on {_fmt(report['full_agreement'])} of them)")
-    print(f"  Fleiss' kappa       {_fmt(report['fleiss_kappa'])}   (over {report['n_frames_complete']} frames everyone labelled)")
-    print(f"  Krippendorff alpha  {_fmt(report['krippendorff_alpha'])}")
-    print(f"  Gwet's AC1          {_fmt(report['gwet_ac1'])}")
+    from usdemo.annotate.agreement import summary_lines
+
+    for term, value, meaning in summary_lines(report):
+        print(f"  {term:<20} {_fmt(value)}   {meaning}")
+    print(f"  {'':<20} all agree on {_fmt(report['full_agreement'])} of the frames; "
+          f"{report['n_frames_complete']} frames were labelled by everyone")
     print(f"  share of 'good'     {_fmt(report['prevalence_good'])}")
     for p in report["pairs"]:
         a, b = p["annotators"]

@@ -67,5 +67,6 @@ def summarize(rec: "Recording") -> dict:
         "compression": rec.stream("video").attrs.get("compression") if "video" in rec.streams else None,
         "streams": streams,
         "events": {"count": len(events), "by_kind": dict(Counter(e.kind for e in events))},
+        "markers": [{"t_s": e.t_ns * 1e-9, "text": e.detail} for e in events if e.kind == "marker"],
         "simulated": rec.simulated,
     }

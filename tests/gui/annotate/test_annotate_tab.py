@@ -2,63 +2,18 @@
 
 from __future__ import annotations
 
-import shutil
 
 import numpy as np
-import pytest
 from PySide6.QtCore import QEvent, Qt
 from PySide6.QtGui import QKeyEvent
 from PySide6.QtWidgets import QApplication
 
 from usdemo.annotate import ABSENT, BAD, GOOD, LabelStore, RecordingRef
-from usdemo.gui.annotate.tab import AnnotateTab
 from usdemo.gui.annotate.timeline import COLOURS
 from usdemo.sim.annotators import simulate_annotators
-from usdemo.sim.record import SimulateConfig, simulate_recording
 
 K = Qt.Key
 SHIFT, CTRL = Qt.KeyboardModifier.ShiftModifier, Qt.KeyboardModifier.ControlModifier
-
-
-@pytest.fixture(scope="module")
-def sims(tmp_path_factory):
-    """Two simulated 2 s recordings (61 frames each), made once for the module."""
-    folder = tmp_path_factory.mktemp("annotate-sims")
-    paths = []
-    for k in range(2):
-        path = folder / f"S{k + 1}_20240101-10000{k}.h5"
-        for _ in simulate_recording(path, SimulateConfig(subject=k + 1, seconds=2.0, size=(96, 72), seed=k)):
-            pass
-        paths.append(path)
-    return paths
-
-
-@pytest.fixture
-def labelled_study(study, sims):
-    """A fresh study holding both recordings (every test labels its own copy)."""
-    for path in sims:
-        shutil.copy(path, study.recordings_dir / path.name)
-    return study
-
-
-@pytest.fixture
-def make_annotate(qtbot, labelled_study):
-    tabs = []
-
-    def make(annotator="alice", **kwargs):
-        kwargs.setdefault("decoder", "thread")  # one test below runs the decoder process
-        tab = AnnotateTab(labelled_study, annotator=annotator, **kwargs)
-        qtbot.addWidget(tab)
-        tab.resize(1200, 800)
-        tab.show()
-        if tab.ref is not None:
-            qtbot.waitUntil(lambda: tab.displayed == tab._wanted)
-        tabs.append(tab)
-        return tab
-
-    yield make
-    for tab in tabs:
-        tab.shutdown()
 
 
 def key(tab, k, modifiers=Qt.KeyboardModifier.NoModifier, press=True, repeat=False):
@@ -127,7 +82,7 @@ def test_shift_arrows_select_a_range_that_one_key_labels(qtbot, make_annotate):
     for _ in range(4):
         qtbot.keyClick(tab.frame_view, K.Key_Right, SHIFT)
     assert tab.session.selection == (10, 15)
-    assert "10–14" in tab.detail.text()
+    assert "11–15" in tab.detail.text()  # people count frames from 1
     n_ops = len(tab.labels.ops)
     qtbot.keyClick(tab.frame_view, K.Key_1)
     assert (tab.labels.labels[10:15] == GOOD).all() and tab.labels.counts()["labelled"] == 5

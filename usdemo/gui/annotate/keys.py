@@ -3,13 +3,17 @@
 Labelling is keyboard first, and works whichever part of the tab has focus (frame,
 plots, timeline, list): an event filter takes the keys before those widgets (or the
 window's menu shortcuts) can. Holding 1 or 0 while playing labels the frames played
-until the key is released, as one action; the keyboard's auto-repeat of a held key is
-ignored, so holding is one press and one release on every platform.
+until the key is released, as one action (one undo), every frame between press and
+release included. The keyboard's auto-repeat of a held key is not a new press: events
+marked ``isAutoRepeat()`` are ignored, and since X11 sends auto-repeat as release +
+press pairs that Qt marks only when both are already queued, a release starts a short
+grace period instead of ending the hold: a press of the same key within it carries the
+same hold on. Only a release that no press follows ends it, at the frame it came on.
 """
 
 from __future__ import annotations
 
-from PySide6.QtCore import QEvent, QObject, Qt
+from PySide6.QtCore import QEvent, QObject, Qt, QTimer
 
 from usdemo.errors import UsdemoError
 
@@ -18,13 +22,17 @@ M = Qt.KeyboardModifier
 KEY_HELP = (
     "<b>1</b> / <b>0</b> good / unacceptable and step on · hold <b>1</b> / <b>0</b> while playing: label what plays · "
     "<b>Shift+← →</b> select a range · <b>← →</b> step (Ctrl: 10) · <b>PgUp PgDn</b> 1 s · <b>Space</b> play / pause · "
-    "<b>[ ]</b> speed · <b>U</b> next unlabelled · <b>Ctrl+Z</b> undo · <b>Ctrl+Shift+Z</b> redo · "
+    "<b>[ ]</b> speed · <b>U</b> next unlabelled · <b>M</b> next marker · <b>Ctrl+Z</b> undo · <b>Ctrl+Shift+Z</b> redo · "
     "<b>Esc</b> clear selection · <b>Del</b> remove label"
 )
 LABEL_KEYS = {K.Key_1: 1, K.Key_0: 0}
 NAVIGATION = {K.Key_Left, K.Key_Right, K.Key_Home, K.Key_End, K.Key_PageUp, K.Key_PageDown}
-OTHER_KEYS = {K.Key_Space, K.Key_U, K.Key_Z, K.Key_Y, K.Key_Escape, K.Key_Delete, K.Key_Backspace, K.Key_BracketLeft, K.Key_BracketRight}
+OTHER_KEYS = {K.Key_Space, K.Key_U, K.Key_M, K.Key_Z, K.Key_Y, K.Key_Escape, K.Key_Delete, K.Key_Backspace, K.Key_BracketLeft, K.Key_BracketRight}
 NO_REPEAT = set(LABEL_KEYS) | {K.Key_Space}  # a held key must not toggle or label again and again
+# A release followed within this time by a press of the same key is auto-repeat that Qt could
+# not mark (X11 repeats at 25-30 Hz, i.e. every 33-40 ms); a person lifting and pressing a key
+# again takes longer than this.
+RELEASE_GRACE_MS = 120
 
 
 def _modifiers(event) -> Qt.KeyboardModifier:
@@ -38,6 +46,11 @@ class KeyHandler(QObject):
         super().__init__(tab)
         self.tab = tab
         self._held: int | None = None  # the Qt key holding a run, while one is held
+        self._released_at: int | None = None  # the cursor when the held key came up (grace running)
+        self._grace = QTimer(self)
+        self._grace.setSingleShot(True)
+        self._grace.setInterval(RELEASE_GRACE_MS)
+        self._grace.timeout.connect(self._grace_over)
 
     def is_ours(self, event) -> bool:
         key, mods = event.key(), _modifiers(event)
@@ -66,6 +79,8 @@ class KeyHandler(QObject):
         key = event.key()
         if event.isAutoRepeat() and key in NO_REPEAT:
             return True
+        if pressed and self._released_at is not None and key != self._held:
+            self.release_hold()  # another key: the release before it was a real one
         try:
             if key in LABEL_KEYS:
                 self._label_key(key, pressed)
@@ -77,13 +92,21 @@ class KeyHandler(QObject):
 
     def release_hold(self) -> None:
         """End a held run now, saving it (focus lost, mode switched, tab closing)."""
+        self._end_hold(self._released_at)
+
+    def _end_hold(self, last: int | None) -> None:
         session = self.tab.session
-        self._held = None
+        self._held = self._released_at = None
+        self._grace.stop()
         if session is not None and session.pending is not None:
             try:
-                session.end_hold()
+                session.end_hold(last)
             except UsdemoError as exc:
                 self.tab.say(str(exc), error=True)
+
+    def _grace_over(self) -> None:
+        if self._held is not None and self._released_at is not None:
+            self._end_hold(self._released_at)
 
     @property
     def holding(self) -> bool:
@@ -91,9 +114,18 @@ class KeyHandler(QObject):
 
     def _label_key(self, key: int, pressed: bool) -> None:
         if not pressed:
-            if self._held == key:
-                self.release_hold()
+            if self._held == key and self._released_at is None:
+                session = self.tab.session
+                self._released_at = session.cursor if session is not None else None
+                self._grace.start()
             return
+        if self._held == key and self._released_at is not None:
+            # The release just before was the keyboard's auto-repeat: the same hold goes on.
+            self._grace.stop()
+            self._released_at = None
+            return
+        if self._held is not None:
+            self.release_hold()  # the other label key: the first run ends here
         session = self.tab.editable_session()
         if session is None:
             self.tab.say("type your name and open a recording first: labels are kept under your name", error=True)
@@ -116,10 +148,13 @@ class KeyHandler(QObject):
         shift = bool(mods & M.ShiftModifier)
         if key == K.Key_Space:
             tab.player.toggle()
-        elif key in NAVIGATION or key == K.Key_U:
+        elif key in NAVIGATION or key in (K.Key_U, K.Key_M):
             tab.player.pause()
             if key == K.Key_U:
                 tab.jump_to_next_open()
+                return
+            if key == K.Key_M:
+                tab.jump_to_next_marker()
                 return
             second = max(int(round(tab.player.frames_per_second)), 1)
             big = 10 if mods & M.ControlModifier else 1

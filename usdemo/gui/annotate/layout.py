@@ -1,6 +1,6 @@
 """The widgets of the Annotate tab and how they are laid out (Qt Designer's setupUi, by hand).
 
-Top: who, which recording, review mode, speed, play. Then the frame (as large as the
+Top: who (picked from the study's roster), which recording, review mode, speed, play. Then the frame (as large as the
 window allows) over the force and pose plots, the timeline and the progress bar; the
 disagreements panel at the right in review mode; a message line and the keys at the
 bottom. Every widget that can take the focus hands its keys to the tab's key handler.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import (
-    QCheckBox, QComboBox, QHBoxLayout, QLabel, QLineEdit, QProgressBar, QPushButton, QSplitter, QVBoxLayout, QWidget,
+    QCheckBox, QComboBox, QHBoxLayout, QLabel, QProgressBar, QPushButton, QSizePolicy, QSplitter, QVBoxLayout, QWidget,
 )  # fmt: skip
 
 from usdemo.gui.annotate.keys import KEY_HELP
@@ -24,11 +24,20 @@ from usdemo.gui.annotate.timeline import LabelTimeline
 
 def setup_ui(tab) -> None:
     """Create the tab's widgets as attributes of ``tab`` and connect them to it."""
-    tab.name_edit = QLineEdit()
-    tab.name_edit.setPlaceholderText("your name")
-    tab.name_edit.setToolTip("who you are: your labels are kept under this name, apart from everyone else's")
-    tab.name_edit.setMaximumWidth(160)
-    tab.name_edit.editingFinished.connect(lambda: tab.set_annotator(tab.name_edit.text().strip()))
+    # Names are picked from the study's roster; typing one is checked against it (a study
+    # without a roster takes any valid name). The line edit is the combo box's own.
+    tab.name_box = QComboBox()
+    tab.name_box.setEditable(True)
+    tab.name_box.setInsertPolicy(QComboBox.InsertPolicy.NoInsert)
+    tab.name_box.setMinimumContentsLength(12)
+    tab.name_box.setToolTip("who you are: your labels are kept under this name, apart from everyone else's")
+    tab.name_edit = tab.name_box.lineEdit()
+    tab.name_edit.textEdited.connect(tab._name_typed)
+    tab.name_edit.returnPressed.connect(lambda: tab.set_annotator(tab.name_edit.text()))
+    tab.name_box.activated.connect(lambda i: tab.set_annotator(tab.name_box.itemText(i)))
+    tab.add_button = QPushButton("Add…")
+    tab.add_button.setToolTip("put a person on the study's roster, as annotator (votes) or adjudicator (decides, does not vote)")
+    tab.add_button.clicked.connect(tab._add_dialog)
     tab.recording_box = QComboBox()
     tab.recording_box.setMinimumContentsLength(28)
     tab.recording_box.activated.connect(tab._recording_chosen)
@@ -53,7 +62,7 @@ def setup_ui(tab) -> None:
     tab.player.playing_changed.connect(lambda on: tab.play_button.setText("❚❚ Pause" if on else "▶ Play"))
 
     bar = QHBoxLayout()
-    for widget in (QLabel("Annotator"), tab.name_edit, QLabel("Recording"), tab.recording_box, open_button, tab.next_button):
+    for widget in (QLabel("Annotator"), tab.name_box, tab.add_button, QLabel("Recording"), tab.recording_box, open_button, tab.next_button):
         bar.addWidget(widget)
     bar.addStretch(1)
     for widget in (tab.review_box, QLabel("Speed"), tab.speed_box, tab.play_button):
@@ -67,6 +76,9 @@ def setup_ui(tab) -> None:
     tab.badge.setFixedWidth(230)
     tab.badge.setAlignment(Qt.AlignmentFlag.AlignCenter)
     tab.detail = QLabel("")
+    # Ignored: a long selection or vote line must not widen the left side (the review panel
+    # at the right would shrink each time a row is picked).
+    tab.detail.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
     head = QHBoxLayout()
     head.addWidget(tab.frame_info)
     head.addWidget(tab.detail, 1)
@@ -107,8 +119,10 @@ def setup_ui(tab) -> None:
     split.addWidget(frame_area)
     split.addWidget(tab.plots)
     split.setStretchFactor(0, 3)
-    split.setStretchFactor(1, 1)
-    split.setSizes([640, 240])
+    split.setStretchFactor(1, 2)
+    split.setChildrenCollapsible(False)  # the plots stop at a readable height (their minimum)
+    split.setSizes([480, 320])
+    tab.plot_split = split
     left = QWidget()
     left_layout = QVBoxLayout(left)
     left_layout.setContentsMargins(0, 0, 0, 0)
@@ -120,6 +134,7 @@ def setup_ui(tab) -> None:
     tab.sides.addWidget(tab.review_panel)
     tab.sides.setStretchFactor(0, 3)
     tab.sides.setStretchFactor(1, 1)
+    tab.sides.setChildrenCollapsible(False)
 
     layout = QVBoxLayout(tab)
     layout.addLayout(bar)

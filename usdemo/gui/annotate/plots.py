@@ -30,6 +30,7 @@ POSE_CURVES = tuple(zip(ANGLE_NAMES, ANGLE_COLOURS))
 AXIS_PEN = "#505050"
 AXIS_WIDTH = 58  # both plots' left axes equally wide, so their time axes line up
 MIN_PLOT_HEIGHT = 110  # px per plot: below this its axis numbers crowd each other
+TITLES_HEIGHT = 70  # the two title lines and the time axis under the plots
 POSE_CONVENTION = "tilt of the probe axis from vertical, then roll (about x) and pitch (about y), z-y-x Euler"
 
 
@@ -58,7 +59,7 @@ class SignalPlots(pg.GraphicsLayoutWidget):
         self.curves: dict[str, list[pg.PlotDataItem]] = {}
         self.lines = []
         self.marker_lines: list[tuple[pg.PlotItem, pg.InfiniteLine]] = []
-        self.setMinimumHeight(2 * MIN_PLOT_HEIGHT)
+        self.setMinimumHeight(2 * MIN_PLOT_HEIGHT + TITLES_HEIGHT)
         self.setToolTip(f"force in the probe frame; pose angles: {POSE_CONVENTION}")
         for plot, name, title, axis, curves in (
             (self.force, "ft", _title("Force", FORCE_CURVES, "N"), "force (N)", FORCE_CURVES),

@@ -1,14 +1,24 @@
-"""Review mode of the Annotate tab: the table of disagreements over :class:`~usdemo.annotate.review.ReviewData`."""
+"""Review mode of the Annotate tab: the table of disagreements over :class:`~usdemo.annotate.review.ReviewData`.
+
+Above the table, the agreement between the annotators (the figures of ``usdemo labels
+report``, from the same core code, each with its plain meaning; the precise term in the
+tooltip). Rows say in plain words why a run needs a look ("votes split evenly"); frames
+are numbered from 1, as people count. The panel's width is the user's: nothing in it
+asks for more room when its text changes.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, Qt, Signal
 from PySide6.QtGui import QColor
-from PySide6.QtWidgets import QAbstractItemView, QCheckBox, QHBoxLayout, QHeaderView, QLabel, QPushButton, QTableView, QVBoxLayout, QWidget
+from PySide6.QtWidgets import (
+    QAbstractItemView, QCheckBox, QHBoxLayout, QHeaderView, QLabel, QPushButton, QSizePolicy, QTableView, QVBoxLayout, QWidget,
+)  # fmt: skip
 
 from usdemo.annotate import UNDECIDED
-from usdemo.annotate.review import SAID, Disagreement, ReviewData
+from usdemo.annotate.agreement import TERMS, summary_lines
+from usdemo.annotate.review import PLAIN_SOURCE, SAID, Disagreement, ReviewData
 from usdemo.gui.annotate.timeline import COLOURS, UNDECIDED_COLOUR
 
 
@@ -42,13 +52,13 @@ class DisagreementModel(QAbstractTableModel):
         item, col = self.items[index.row()], index.column()
         votes = 2 <= col < 2 + len(self.names)
         if role == Qt.ItemDataRole.DisplayRole:
-            if col == 0:
-                return str(item.start) if item.stop - item.start == 1 else f"{item.start}–{item.stop - 1}"
+            if col == 0:  # 1-based, as people count frames
+                return str(item.start + 1) if item.stop - item.start == 1 else f"{item.start + 1}–{item.stop}"
             if col == 1:
-                return item.reason
+                return PLAIN_SOURCE.get(item.reason, item.reason)
             if votes:
                 return SAID[item.votes[col - 2]]
-            return f"decided {item.merged}" if item.decided else ("open" if item.merged == UNDECIDED else f"vote {item.merged}")
+            return f"decided {item.merged}" if item.decided else ("open" if item.merged == UNDECIDED else f"settled by vote: {item.merged}")
         if role == Qt.ItemDataRole.BackgroundRole and (votes or col == 2 + len(self.names)):
             value = item.votes[col - 2] if votes else item.merged
             colour = np.array(COLOURS[value] if value != UNDECIDED or votes else UNDECIDED_COLOUR)
@@ -56,7 +66,8 @@ class DisagreementModel(QAbstractTableModel):
         if role == Qt.ItemDataRole.TextAlignmentRole and col >= 2:
             return Qt.AlignmentFlag.AlignCenter
         if role == Qt.ItemDataRole.ToolTipRole:
-            return item.text(self.names) + "\nclick to select these frames, then press 1 or 0 to decide them"
+            return (f"merge outcome: {item.reason}\n" + item.text(self.names)
+                    + "\n(frame numbers in files count from 0)\nclick to select these frames, then press 1 or 0 to decide them")
         return None
 
 
@@ -70,6 +81,14 @@ class ReviewPanel(QWidget):
         super().__init__(parent)
         self.summary = QLabel("")
         self.summary.setWordWrap(True)
+        self.agreement = QLabel("")
+        self.agreement.setWordWrap(True)
+        self.agreement.setTextFormat(Qt.TextFormat.RichText)
+        self.agreement.setToolTip("; ".join(TERMS.values()) + ": the figures of `usdemo labels report` for this recording")
+        for label in (self.summary, self.agreement):
+            # Wrapped text of any length fits the width it is given rather than asking for more.
+            label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.setMinimumWidth(320)
         self.only_open = QCheckBox("only open ones")
         self.only_open.setChecked(False)
         self.only_open.toggled.connect(lambda _: self._refill())
@@ -81,7 +100,11 @@ class ReviewPanel(QWidget):
         self.view.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.view.verticalHeader().hide()
         self.view.verticalHeader().setDefaultSectionSize(22)
-        self.view.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        # Interactive, not ResizeToContents: columns sized to their text would re-size the
+        # panel whenever the rows change (a row picked, a run decided).
+        self.view.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
+        self.view.horizontalHeader().setDefaultSectionSize(70)
+        self.view.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Expanding)
         self.view.horizontalHeader().setStretchLastSection(True)
         self.view.setShowGrid(False)
         self.view.clicked.connect(self._clicked)
@@ -97,6 +120,7 @@ class ReviewPanel(QWidget):
         layout.setContentsMargins(0, 0, 0, 0)
         layout.addLayout(top)
         layout.addWidget(self.summary)
+        layout.addWidget(self.agreement)
         layout.addWidget(self.view, 1)
         layout.addWidget(self.save)
         self._data: ReviewData | None = None
@@ -110,19 +134,35 @@ class ReviewPanel(QWidget):
         if data is None or data.vote is None:
             self.model.set_items([], [])
             self.summary.setText("nobody has labelled this recording yet")
+            self.agreement.setText("")
             return
         items = data.disagreements
-        open_ = [d for d in items if not d.decided]
+        open_ = data.open_runs
         frames = sum(d.stop - d.start for d in items)
+        settled = sum(1 for d in items if not d.decided and d.merged != UNDECIDED)
         counts = data.result.counts()
         self.summary.setText(
-            f"{len(items)} runs ({frames} frames), {len(open_)} still open · merged: "
+            f"{len(items)} runs ({frames} frames) to look at: {len(open_)} waiting for a decision, "
+            f"{settled} settled by the vote, {len(items) - len(open_) - settled} decided · merged: "
             f"{counts['good']} good, {counts['bad']} unacceptable, {counts['undecided']} undecided "
             f"· annotators: {', '.join(data.names)}"
         )
+        self.agreement.setText(agreement_html(data.agreement()))
         self.model.set_items(data.names, open_ if self.only_open.isChecked() else items)
 
     def _clicked(self, index) -> None:
         if index.isValid():
             item = self.model.items[index.row()]
             self.run_activated.emit(item.start, item.stop)
+
+
+def agreement_html(report: dict | None) -> str:
+    """The agreement figures with their plain meaning, as the panel shows them."""
+    if report is None:
+        return "<i>agreement: needs labels from at least two annotators</i>"
+    rows = "".join(
+        f"<tr><td><b>{term}</b></td><td align='right'>&nbsp;{'n/a' if value is None else f'{value:.2f}'}&nbsp;</td>"
+        f"<td>{meaning}</td></tr>"
+        for term, value, meaning in summary_lines(report)
+    )
+    return f"<b>Agreement</b> over {report['n_frames_pairable']} frames labelled by two or more:<table>{rows}</table>"

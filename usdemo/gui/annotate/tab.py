@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
-from PySide6.QtWidgets import QFileDialog, QWidget
+from PySide6.QtWidgets import QFileDialog, QMessageBox, QWidget
 
-from usdemo.annotate import ABSENT, AnnotationSession, validate_name
+from usdemo.annotate import ABSENT, AnnotationSession
+from usdemo.annotate.review import PLAIN_SOURCE
 from usdemo.annotate.workspace import AnnotationWorkspace, check_recording
 from usdemo.errors import UsdemoError
 from usdemo.gui.annotate.keys import KeyHandler
 from usdemo.gui.annotate.layout import setup_ui
+from usdemo.gui.annotate.people import PeopleMixin
 from usdemo.gui.annotate.player import Player
 from usdemo.gui.annotate.timeline import COLOURS
 from usdemo.recording.frame_cache import FrameCache
@@ -41,7 +43,7 @@ class _Bridge(QObject):
     failed = Signal(str)
 
 
-class AnnotateTab(QWidget):
+class AnnotateTab(PeopleMixin, QWidget):
     """Label the frames of the study's recordings; see docs/annotation.md."""
 
     frame_shown = Signal(int)  # a frame was put on screen
@@ -68,6 +70,8 @@ class AnnotateTab(QWidget):
         self._review_timer = QTimer(self)
         self._review_timer.setInterval(REVIEW_POLL_MS)
         self._review_timer.timeout.connect(self._poll_review)
+        # How a question is put to the user (review mode ends blind labelling); a test answers it.
+        self.ask = lambda question: QMessageBox.question(self, "Review mode", question) == QMessageBox.StandardButton.Yes
         self._start(annotator)
 
     def _new_workspace(self, study) -> None:
@@ -76,6 +80,7 @@ class AnnotateTab(QWidget):
         self.store = self.workspace.store
 
     def _start(self, annotator: str | None) -> None:
+        self._fill_names()
         self.refresh_recordings()
         if annotator:
             self.set_annotator(annotator)
@@ -83,6 +88,9 @@ class AnnotateTab(QWidget):
             first = self.workspace.first_recording()
             if first is not None:
                 self.open_recording(first)
+        if self.workspace.roster is None and self.annotator is None and self.ref is not None:
+            self.say("this study has no roster of annotators yet: type your name, or press Add… to make the roster "
+                     "(then names are picked from a list, and an adjudicator who does not vote can be named)")
 
     def set_study(self, study) -> None:
         """Show another study's recordings, as a fresh tab would (nobody is labelling yet)."""
@@ -94,8 +102,11 @@ class AnnotateTab(QWidget):
         self._start(None)
 
     def recording_added(self, path: str) -> None:
-        """A recording was just saved into the study: offer it for labelling at once."""
+        """A recording was just saved into the study: offer it for labelling at once (and
+        show it, first frame and all, when no other recording is open)."""
         self.refresh_recordings()
+        if self.recording_path is None:
+            self.open_recording(path)
 
     # -- state (the workspace's) -----------------------------------------------------------
     @property
@@ -149,33 +160,7 @@ class AnnotateTab(QWidget):
         self.message_label.setText(text)
         self.message.emit("info", text)
 
-    # -- who and what --------------------------------------------------------------------
-    def set_annotator(self, name: str) -> bool:
-        """Say who you are; your labels of the open recording are opened under that name."""
-        if not name or name == self.annotator:
-            return bool(name)
-        try:
-            validate_name(name)
-        except UsdemoError as exc:
-            self.say(str(exc), error=True)
-            return False
-        self.set_review_mode(False)
-        self.keys.release_hold()
-        self.player.pause()
-        try:
-            said = self.workspace.set_annotator(name, cursor=self._wanted)
-        except UsdemoError as exc:  # the name is taken, but its journal could not be opened
-            said = None
-            self.say(str(exc), error=True)
-        self.name_edit.setText(name)
-        if self.ref is not None:
-            self._set_lanes()
-            if said is not None:
-                self.say(said)
-                self._show_cursor(self._own.cursor)
-        self.refresh_recordings()
-        return True
-
+    # -- who and what: usdemo.gui.annotate.people ------------------------------------------
     def refresh_recordings(self) -> None:
         """List the study's recordings, with your progress on each."""
         self.recording_box.blockSignals(True)
@@ -192,6 +177,8 @@ class AnnotateTab(QWidget):
         self.recording_box.blockSignals(False)
         if not recordings:
             self.say(f"this study has no recordings yet: record one, or put .h5 files in {self.study.recordings_dir} (`usdemo simulate` makes one)")
+        elif self.message_label.text().startswith("this study has no recordings yet"):
+            self.say("")
 
     def _progress_of(self, path: Path) -> tuple[int, int] | None:
         return self.workspace.progress_of(path)
@@ -246,13 +233,15 @@ class AnnotateTab(QWidget):
         self.image.setImage(np.zeros((h, w, 3), dtype=np.uint8), autoLevels=False)
         self.frame_box.autoRange(padding=0)
         self.plots.reset(float(frame_t[-1] - min(frame_t[0], 0.0)) + 0.05, missing)
+        self.plots.set_markers(checked.markers)
+        self.timeline.set_markers([int(np.clip(np.searchsorted(frame_t, t), 0, frame_t.size - 1)) for t, _ in checked.markers])
         self._wanted, self.displayed = 0, None
         self.cache.request(0, 1)
         self.player.attach(frame_t, lambda: self.session.cursor if self.session else 0, self._play_to, self._ready)
         if self.annotator:
             self._open_labels()
         else:
-            self.say("type your name above to start labelling: your labels are kept under it")
+            self.say("pick your name above to start labelling: your labels are kept under it")
         self._show_cursor(self._own.cursor if self._own else 0)
         self.refresh_recordings()
         return True
@@ -347,8 +336,8 @@ class AnnotateTab(QWidget):
             self.session.go_to(nearer)
 
     def _describe(self, frame: int) -> None:
-        n = self.ref.n_frames
-        self.frame_info.setText(f"<b>frame {frame}</b> / {n - 1} &nbsp;·&nbsp; {self.frame_t[frame]:.2f} s &nbsp;&nbsp;")
+        n = self.ref.n_frames  # people count frames from 1; files and the core from 0
+        self.frame_info.setText(f"<b>frame {frame + 1}</b> / {n} &nbsp;·&nbsp; {self.frame_t[frame]:.2f} s &nbsp;&nbsp;")
         if self.labels is None:
             value, who = ABSENT, ""
         elif self.review is not None:
@@ -370,14 +359,15 @@ class AnnotateTab(QWidget):
         if self.review is not None and self.review.names:
             said = " · ".join(f"{name} {'–' if v < 0 else v}" for name, v in zip(self.review.names, self.review.matrix[frame]))
             merged = int(self.review.merged_labels[frame])
-            detail = f"votes: {said}   merged: {'undecided' if merged < 0 else merged} ({self.review.result.source[frame]})"
+            source = str(self.review.result.source[frame])
+            detail = f"votes: {said}   merged: {'undecided' if merged < 0 else merged} ({PLAIN_SOURCE.get(source, source)})"
         self.detail.setText(detail)
 
     def _selection_changed(self, selection) -> None:
         self.timeline.set_selection(selection)
         if selection is not None:
             start, stop = selection
-            self.detail.setText(f"selected frames {start}–{stop - 1} ({stop - start}): press 1 or 0 to label them all")
+            self.detail.setText(f"selected frames {start + 1}–{stop} ({stop - start}): press 1 or 0 to label them all")
         elif self.ref is not None:
             self._describe(self._wanted)
 
@@ -423,7 +413,7 @@ class AnnotateTab(QWidget):
         if self._own is None:
             self.progress.setRange(0, 1)
             self.progress.setValue(0)
-            self.progress.setFormat("not labelling: type your name above")
+            self.progress.setFormat("nobody is labelling: pick your name above")
             return
         done, total = self._own.progress()
         if self.review is not None:
@@ -447,6 +437,11 @@ class AnnotateTab(QWidget):
         if on:
             self.keys.release_hold()
             try:
+                question = self.workspace.review_question()
+                if question is not None and not self.ask(question):
+                    self._sync_review_box()
+                    self.say("review mode stays off: you are labelling blind")
+                    return False
                 said = self.workspace.start_review()
             except UsdemoError as exc:
                 self.say(str(exc), error=True)
@@ -487,6 +482,15 @@ class AnnotateTab(QWidget):
             if changed:
                 self.review_panel.show_data(self.review)
                 self._set_lanes()
+
+    def jump_to_next_marker(self) -> int | None:
+        """M: the next marker set while recording (wrapping round)."""
+        frame = self.workspace.marker_after(self._wanted)
+        if frame is None:
+            self.say("this recording has no markers (Ctrl+M sets one while recording)")
+        elif self.session is not None:
+            self.session.go_to(frame)
+        return frame
 
     def jump_to_next_open(self) -> int | None:
         """U: the next unlabelled frame, or in review mode the next open disagreement."""

@@ -3,7 +3,8 @@
 Each lane shows a whole recording, one colour per label (good, unacceptable, absent or
 undecided); where a pixel covers several frames its colour is their mix, so a short
 run of bad frames inside a good stretch still tints the strip. The cursor, the
-selection and a run being labelled by a held key are drawn over the lanes. Clicking or
+selection, a run being labelled by a held key and the markers set while recording (a
+magenta tick; M jumps to the next) are drawn over the lanes. Clicking or
 dragging moves the cursor (Shift extends the selection).
 """
 
@@ -15,6 +16,7 @@ from PySide6.QtGui import QColor, QImage, QPainter, QPen
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
 from usdemo.annotate import ABSENT, BAD, GOOD
+from usdemo.gui.palette import MARKER_COLOUR, qcolor
 
 # Colour-blind safe (ColorBrewer Dark2): good green-teal, unacceptable orange.
 COLOURS = {
@@ -68,6 +70,7 @@ class LabelTimeline(QWidget):
         self._selection: tuple[int, int] | None = None
         self._pending: tuple[int, int, int] | None = None
         self._pending_lane = 0
+        self.markers: list[int] = []  # frames
         self._set_height()
 
     # -- content -------------------------------------------------------------------------
@@ -92,6 +95,11 @@ class LabelTimeline(QWidget):
         """The colours lane ``k`` shows at the current width (what a test can check)."""
         lane = self._lanes[k]
         return lane_pixels(lane["labels"], self._strip_width(), lane["merged"])
+
+    def set_markers(self, frames: list[int]) -> None:
+        """Frames at which markers were set while recording."""
+        self.markers = sorted(int(f) for f in frames)
+        self.update()
 
     def set_cursor(self, frame: int) -> None:
         if frame != self._cursor:
@@ -157,6 +165,10 @@ class LabelTimeline(QWidget):
             painter.fillRect(QRectF(x0, 2, max(x1 - x0, 2.0), bottom), QColor(40, 110, 230, 70))
             painter.setPen(QPen(QColor(40, 110, 230), 1))
             painter.drawRect(QRectF(x0, 2, max(x1 - x0, 2.0), bottom))
+        painter.setPen(QPen(qcolor(MARKER_COLOUR), 2))
+        for frame in self.markers:
+            mx = int(round(self._x_of(frame + 0.5)))
+            painter.drawLine(mx, 0, mx, int(bottom + 4))
         x = self._x_of(self._cursor + 0.5)
         painter.setPen(QPen(QColor(20, 20, 20), 2))
         painter.drawLine(int(round(x)), 0, int(round(x)), int(bottom + 4))
