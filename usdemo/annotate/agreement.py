@@ -157,21 +157,24 @@ def pair_key(a: str, b: str) -> str:
     return f"{a}/{b}"
 
 
-def agreement_report(matrix: np.ndarray, annotators: list[str], session_ids: list[str] | np.ndarray | None = None, frames: np.ndarray | None = None) -> dict:
+def agreement_report(matrix: np.ndarray, annotators: list[str], session_ids: list[str] | np.ndarray | None = None,
+                     frames: np.ndarray | None = None, pairs: bool = True) -> dict:
     """Every statistic above plus per-annotator counts and the list of disagreements.
 
     ``frames`` (default 0..n-1) and ``session_ids`` label the rows in the disagreement
-    list when the matrix pools several recordings.
+    list when the matrix pools several recordings. ``pairs=False`` leaves out the
+    per-pair figures (Cohen's kappa needs scikit-learn, slow to load), for a view that
+    shows only the headline ones.
     """
     matrix = np.asarray(matrix, dtype=np.int8)
     n_frames, n_ann = matrix.shape
     table, r = _counts(matrix)
     frames = np.arange(n_frames) if frames is None else np.asarray(frames)
-    pairs = []
-    for i, j in combinations(range(n_ann), 2):
+    pair_list = []
+    for i, j in combinations(range(n_ann), 2) if pairs else ():
         both = (matrix[:, i] != ABSENT) & (matrix[:, j] != ABSENT)
         sub = matrix[both][:, [i, j]]
-        pairs.append({
+        pair_list.append({
             "annotators": [annotators[i], annotators[j]],
             "n_frames": int(both.sum()),
             "raw_agreement": float(np.mean(sub[:, 0] == sub[:, 1])) if both.any() else None,
@@ -207,8 +210,8 @@ def agreement_report(matrix: np.ndarray, annotators: list[str], session_ids: lis
         "n_frames_complete": fk_n,
         "raw_agreement": raw_agreement(matrix),
         "full_agreement": float(np.mean((table[r >= 2] == 0).any(axis=1))) if (r >= 2).any() else None,
-        "cohen_kappa": {pair_key(*p["annotators"]): p["cohen_kappa"] for p in pairs},
-        "pairs": pairs,
+        "cohen_kappa": {pair_key(*p["annotators"]): p["cohen_kappa"] for p in pair_list},
+        "pairs": pair_list,
         "fleiss_kappa": fk,
         "krippendorff_alpha": krippendorff_alpha(matrix),
         "gwet_ac1": gwet_ac1(matrix),

@@ -120,6 +120,15 @@ class ReviewData:
         return self.vote.disputed | ((self.vote.labels == UNDECIDED) & voted)
 
     @property
+    def needs_decision(self) -> np.ndarray:
+        """Frames the vote left undecided although someone labelled them (bool per frame):
+        what waits for the adjudicator. Disputed frames a majority settled are not in it."""
+        if self.vote is None:
+            return np.zeros(self.ref.n_frames, dtype=bool)
+        voted = (self.vote.n_good + self.vote.n_bad) > 0
+        return (self.vote.labels == UNDECIDED) & voted
+
+    @property
     def open_runs(self) -> list[Disagreement]:
         """Disagreements still waiting for a decision: not decided, and not settled by the vote."""
         return [d for d in self.disagreements if not d.decided and d.merged == UNDECIDED]
@@ -131,7 +140,7 @@ class ReviewData:
 
         if len(self.names) < 2:
             return None
-        return agreement_report(self.matrix, self.names)
+        return agreement_report(self.matrix, self.names, pairs=False)
 
     @property
     def merged_labels(self) -> np.ndarray:
@@ -164,8 +173,8 @@ class ReviewData:
         return out
 
     def next_open(self, after: int) -> int | None:
-        """The first frame after ``after`` (wrapping) still to adjudicate and not decided."""
-        todo = np.flatnonzero(self.to_adjudicate & ~self.decided())
+        """The first frame after ``after`` (wrapping) waiting for a decision and not decided."""
+        todo = np.flatnonzero(self.needs_decision & ~self.decided())
         if todo.size == 0:
             return None
         later = todo[todo > after]

@@ -205,6 +205,7 @@ def test_review_panel_reports_agreement_counts_open_runs_and_keeps_its_width(qtb
     settled = [d for d in tab.review.disagreements if d.merged != -1]
     assert settled, "the data must hold rows the majority settled"
     assert f"{len(open_runs)} waiting for a decision, {len(settled)} settled by the vote" in panel.summary.text()
+    qtbot.waitUntil(lambda: "Gwet's AC1" in panel.agreement.text(), timeout=20_000)  # computed in a worker
     text = panel.agreement.text()
     assert "Gwet's AC1" in text and "Krippendorff's alpha" in text and "agreement beyond chance" in text
     report = tab.review.agreement()

@@ -121,7 +121,7 @@ class SignalPlots(pg.GraphicsLayoutWidget):
             for k, plot in enumerate((self.force, self.pose)):
                 line = pg.InfiniteLine(pos=float(t), angle=90, movable=False, pen=pen,
                                        label=text if k == 0 else None,
-                                       labelOpts={"position": 0.92, "color": MARKER_COLOUR, "anchors": [(0, 1), (0, 1)]})
+                                       labelOpts={"position": 0.97, "color": MARKER_COLOUR, "anchors": [(0, 0), (0, 0)]})
                 plot.addItem(line, ignoreBounds=True)
                 self.marker_lines.append((plot, line))
 

@@ -10,14 +10,16 @@ asks for more room when its text changes.
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import QAbstractTableModel, QModelIndex, Qt, Signal
+import concurrent.futures
+
+from PySide6.QtCore import QAbstractTableModel, QModelIndex, QObject, Qt, Signal
 from PySide6.QtGui import QColor
 from PySide6.QtWidgets import (
     QAbstractItemView, QCheckBox, QHBoxLayout, QHeaderView, QLabel, QPushButton, QSizePolicy, QTableView, QVBoxLayout, QWidget,
 )  # fmt: skip
 
 from usdemo.annotate import UNDECIDED
-from usdemo.annotate.agreement import TERMS, summary_lines
+from usdemo.annotate.agreement import TERMS, agreement_report, summary_lines
 from usdemo.annotate.review import PLAIN_SOURCE, SAID, Disagreement, ReviewData
 from usdemo.gui.annotate.timeline import COLOURS, UNDECIDED_COLOUR
 
@@ -58,7 +60,7 @@ class DisagreementModel(QAbstractTableModel):
                 return PLAIN_SOURCE.get(item.reason, item.reason)
             if votes:
                 return SAID[item.votes[col - 2]]
-            return f"decided {item.merged}" if item.decided else ("open" if item.merged == UNDECIDED else f"settled by vote: {item.merged}")
+            return f"decided {item.merged}" if item.decided else ("open" if item.merged == UNDECIDED else f"vote: {item.merged}")
         if role == Qt.ItemDataRole.BackgroundRole and (votes or col == 2 + len(self.names)):
             value = item.votes[col - 2] if votes else item.merged
             colour = np.array(COLOURS[value] if value != UNDECIDED or votes else UNDECIDED_COLOUR)
@@ -66,9 +68,17 @@ class DisagreementModel(QAbstractTableModel):
         if role == Qt.ItemDataRole.TextAlignmentRole and col >= 2:
             return Qt.AlignmentFlag.AlignCenter
         if role == Qt.ItemDataRole.ToolTipRole:
-            return (f"merge outcome: {item.reason}\n" + item.text(self.names)
-                    + "\n(frame numbers in files count from 0)\nclick to select these frames, then press 1 or 0 to decide them")
+            said = " · ".join(f"{name} {SAID[v]}" for name, v in zip(self.names, item.votes))
+            return (f"merge outcome: {item.reason} ({PLAIN_SOURCE.get(item.reason, item.reason)})\nvotes: {said}\n"
+                    f"frames {item.start}–{item.stop - 1} counted from 0, as in the files\n"
+                    "click to select these frames, then press 1 or 0 to decide them")
         return None
+
+
+class _AgreementBridge(QObject):
+    """Carries an agreement report computed in a worker thread into the GUI thread (queued)."""
+
+    ready = Signal(object, object)  # (key, report or None)
 
 
 class ReviewPanel(QWidget):
@@ -90,6 +100,7 @@ class ReviewPanel(QWidget):
             label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.setMinimumWidth(320)
         self.only_open = QCheckBox("only open ones")
+        self.only_open.setToolTip("hide the rows decided by the adjudicator or settled by the vote")
         self.only_open.setChecked(False)
         self.only_open.toggled.connect(lambda _: self._refill())
         self.model = DisagreementModel(self)
@@ -124,6 +135,13 @@ class ReviewPanel(QWidget):
         layout.addWidget(self.view, 1)
         layout.addWidget(self.save)
         self._data: ReviewData | None = None
+        # The statistics (and loading statsmodels the first time) take longer than a key
+        # press may: they are computed in a worker and shown when ready.
+        self._agreement_key: tuple | None = None
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="agreement")
+        self._bridge = _AgreementBridge(self)
+        self._bridge.ready.connect(self._agreement_ready)
+        self.destroyed.connect(lambda *_: self._pool.shutdown(wait=False, cancel_futures=True))
 
     def show_data(self, data: ReviewData) -> None:
         self._data = data
@@ -147,8 +165,44 @@ class ReviewPanel(QWidget):
             f"{counts['good']} good, {counts['bad']} unacceptable, {counts['undecided']} undecided "
             f"· annotators: {', '.join(data.names)}"
         )
-        self.agreement.setText(agreement_html(data.agreement()))
+        self._ask_agreement(data)
+        new_names = self.model.names != list(data.names)
         self.model.set_items(data.names, open_ if self.only_open.isChecked() else items)
+        if new_names:
+            self._size_columns(len(data.names))
+
+    def _size_columns(self, n_names: int) -> None:
+        # Set once per set of annotators, never from the rows' text: the panel keeps its width.
+        header = self.view.horizontalHeader()
+        for col, width in enumerate([64, 128] + [64] * n_names):
+            header.resizeSection(col, width)
+
+    def _ask_agreement(self, data: ReviewData) -> None:
+        key = (tuple(data.names), data.matrix.tobytes())
+        if key == self._agreement_key:
+            return
+        self._agreement_key = key
+        if len(data.names) < 2:
+            self.agreement.setText(agreement_html(None))
+            return
+        self.agreement.setText("<b>Agreement</b>: computing…")
+        matrix, names, emit = data.matrix.copy(), list(data.names), self._bridge.ready.emit
+
+        def work():
+            try:
+                emit(key, agreement_report(matrix, names, pairs=False))
+            except Exception as exc:  # shown, not raised in a thread nobody joins
+                emit(key, exc)
+
+        self._pool.submit(work)
+
+    def _agreement_ready(self, key, report) -> None:
+        if key != self._agreement_key:
+            return  # the labels changed meanwhile: a newer report is on its way
+        if isinstance(report, Exception):
+            self.agreement.setText(f"<b>Agreement</b>: could not be computed ({report})")
+        else:
+            self.agreement.setText(agreement_html(report))
 
     def _clicked(self, index) -> None:
         if index.isValid():

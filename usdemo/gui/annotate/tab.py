@@ -417,11 +417,12 @@ class AnnotateTab(PeopleMixin, QWidget):
             return
         done, total = self._own.progress()
         if self.review is not None:
-            todo = self.review.to_adjudicate
+            todo = self.review.needs_decision
             decided = int(np.count_nonzero(todo & self.review.decided()))
             self.progress.setRange(0, max(int(todo.sum()), 1))
             self.progress.setValue(decided)
-            self.progress.setFormat(f"decided {decided} of {int(todo.sum())} frames to adjudicate · your labels {done} / {total}")
+            mine = "" if self.workspace.is_adjudicator else f" · your labels {done} / {total}"
+            self.progress.setFormat(f"decided {decided} of {int(todo.sum())} frames waiting for a decision{mine}")
         else:
             self.progress.setRange(0, total)
             self.progress.setValue(done)
