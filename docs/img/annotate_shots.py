@@ -119,6 +119,7 @@ def main(out: Path) -> int:
             row = min(2, panel.model.rowCount() - 1)
             panel.view.selectRow(row)
             panel.view.clicked.emit(panel.model.index(row, 0))
+        wait(lambda: "Gwet" in panel.agreement.text(), timeout=60.0)  # computed in a worker
         pump(0.5)
         tab.grab().save(str(out / "annotate-review.png"))
         print(f"platform {app.platformName()}: wrote " + ", ".join(f"{out / n}" for n in ("annotate-tab.png", "annotate-refused.png", "annotate-review.png")))

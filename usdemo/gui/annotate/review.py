@@ -174,7 +174,7 @@ class ReviewPanel(QWidget):
     def _size_columns(self, n_names: int) -> None:
         # Set once per set of annotators, never from the rows' text: the panel keeps its width.
         header = self.view.horizontalHeader()
-        for col, width in enumerate([64, 128] + [64] * n_names):
+        for col, width in enumerate([56, 118] + [56] * n_names):
             header.resizeSection(col, width)
 
     def _ask_agreement(self, data: ReviewData) -> None:

@@ -452,7 +452,8 @@ class AnnotateTab(PeopleMixin, QWidget):
             self.review_panel.show_data(review)
             self.review_panel.show()
             width = max(self.sides.width(), 900)
-            self.sides.setSizes([width - min(520, width // 3), min(520, width // 3)])
+            side = min(640, int(width * 0.4))
+            self.sides.setSizes([width - side, side])
             self._review_timer.start()
             self.say(said)
         else:
