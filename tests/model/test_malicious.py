@@ -51,7 +51,7 @@ def test_malicious_checkpoint_through_the_cli(tmp_path, capsys):
 
     marker = tmp_path / "ran"
     path = _evil(tmp_path / "evil.pt", marker)
-    assert main(["export", str(path), str(tmp_path / "m.onnx")]) == 2
+    assert main(["export", "onnx", str(path), str(tmp_path / "m.onnx")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("usdemo: ") and "would run arbitrary code" in err
     assert "Traceback" not in err and err.count("\n") == 1
