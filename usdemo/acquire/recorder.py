@@ -379,7 +379,8 @@ class Recorder:
                  truth: dict[str, Callable[[Sample], int]] | None = None, lag_ms: dict[str, float] | None = None,
                  roi=None, flush_interval_s: float = 0.25, queue_s: float = 4.0,
                  min_free_bytes: int = MIN_FREE_BYTES, preroll_s: float = PREROLL_S,
-                 compression: str = "default", extra_attrs: dict | None = None):
+                 compression: str = "default", extra_attrs: dict | None = None,
+                 compress_threads: int | None = None):
         self.path = Path(path)
         if self.path.exists():
             raise RecordingError(f"{self.path}: already exists; a recording is never overwritten, choose a new name")
@@ -396,6 +397,7 @@ class Recorder:
         self.min_free_bytes = min_free_bytes
         self.preroll_s = preroll_s
         self.compression = compression
+        self.compress_threads = compress_threads  # None: a few threads; 0: inside h5py's write (RecordingWriter)
         self.extra_attrs = extra_attrs or {}
         self._writer = None
         self._writer_thread: threading.Thread | None = None
@@ -453,7 +455,7 @@ class Recorder:
                 self.path, subject=self.meta["subject"], operator=self.meta["operator"], notes=self.meta["notes"],
                 frame_shape=frame_shape, streams=streams, sim=bool(acq.truth), compression=self.compression,
                 swmr=True, flush_interval_s=self.flush_interval_s, t0_monotonic_ns=self._t0_ns,
-                t0_utc_ns=time.time_ns(), extra_attrs=attrs,
+                t0_utc_ns=time.time_ns(), extra_attrs=attrs, compress_threads=self.compress_threads,
             )  # fmt: skip
         except BaseException:
             acq.roi.release()
@@ -595,7 +597,8 @@ class Recorder:
         true_t = None
         if w.truth is not None:
             true_t = np.fromiter((w.truth(s) - self._t0_ns for s in samples), dtype=np.int64, count=len(samples))
-        self._writer.append(name, data, t_ns, recv_ns=recv, device_t=device_t, seq=seq, true_t_ns=true_t)
+        # np.stack made ``data`` afresh: hand it over without another copy
+        self._writer.append(name, data, t_ns, recv_ns=recv, device_t=device_t, seq=seq, true_t_ns=true_t, copy=False)
         self._written[name] += len(samples)
 
     _RELATIVE = ("received", "dropped", "gaps", "duplicates", "reordered", "crc_errors", "resyncs", "reconnects")

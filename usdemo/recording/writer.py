@@ -8,7 +8,15 @@ loop that may go quiet calls :meth:`maybe_flush` to keep that promise. With
 ``swmr=True`` a SIGKILL at any moment leaves a file that keeps everything flushed
 before it (docs/recording-format.md, "Crash behaviour").
 
-The writer is not thread-safe: the recorder's single writer thread owns it.
+Video frames (one per chunk) are compressed in a few worker threads as they are
+appended, by a codec that releases the GIL (usdemo.recording.chunks), and written with
+h5py's direct chunk write in the exact bytes of the dataset's HDF5 filter; the flush
+waits for them. ``compress_threads=0`` keeps the filter inside h5py's write instead (one
+frame at a time, holding the GIL), which is also what any filter without a codec there
+uses.
+
+The writer is not thread-safe: the recorder's single writer thread owns it (the
+compression threads touch only frame bytes, never the file).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import numpy as np
 import usdemo
 from usdemo.errors import RecordingError
 from usdemo.recording import _publish
+from usdemo.recording.chunks import ChunkPool, codec_for, write_chunks
 from usdemo.recording.compression import canonical_name, filter_kwargs
 from usdemo.recording.schema import (
     EVENT_DETAIL_BYTES,
@@ -89,6 +98,7 @@ class RecordingWriter:
         extra_attrs: dict | None = None,
         max_buffer_bytes: int = 64 << 20,
         min_free_bytes: int = 256 << 20,
+        compress_threads: int | None = None,
     ):
         self.path = Path(path)
         _publish.check_new_path(self.path)
@@ -130,6 +140,9 @@ class RecordingWriter:
         self._error_cls: type[RecordingError] = RecordingError
         self._stopped_with_room = False
         self._pending: dict[str, list[np.ndarray]] = {}
+        self._encoded: dict[str, list] = {}  # dataset path -> futures of encoded chunks, in row order
+        self._codecs: dict = {}  # dataset path -> ChunkCodec, for datasets written chunk by chunk
+        self._pool: ChunkPool | None = None
         self._pending_bytes = 0
         self._oldest_pending: float | None = None
         self._last_t_ns = 0
@@ -144,6 +157,7 @@ class RecordingWriter:
             raise RecordingError(f"{self.path}: cannot create the file ({exc}): check the folder is writable") from None
         try:
             self._layout(operator, notes, extra_attrs, video_filter, utc_uncertainty)
+            self._setup_chunk_writes(compress_threads)
             self._f.flush()
         except BaseException:
             self._f.close()
@@ -202,6 +216,14 @@ class RecordingWriter:
                 self._create(f"sim/video/{truth}", np.dtype(dtype), tuple(shape), 64)
         self._create("events", EVENT_DTYPE, (), 64)
 
+    def _setup_chunk_writes(self, threads: int | None) -> None:
+        frames = self._ds.get("video/frames")
+        codec = None if frames is None or threads == 0 else codec_for(frames)
+        if codec is not None:
+            self._codecs["video/frames"] = codec
+            self._pool = ChunkPool(threads, name="usdemo-compress")
+        self.video_writer = "parallel" if codec is not None else "serial"  # what the benchmark reports
+
     def _create(self, path: str, dtype, shape: tuple[int, ...], rows: int, **filters) -> None:
         self._ds[path] = self._f.create_dataset(
             path, shape=(0,) + shape, maxshape=(None,) + shape, dtype=dtype, chunks=(rows,) + shape, **filters
@@ -246,6 +268,7 @@ class RecordingWriter:
                 self._write_pending()
         finally:
             self._closed = True
+            self._stop_pool()
             try:
                 self._f.close()
                 closed_ok = True
@@ -271,6 +294,7 @@ class RecordingWriter:
         self._closed = True
         self._pending.clear()
         self._pending_bytes = 0
+        self._stop_pool()
         try:
             self._f.close()
             closed_ok = True
@@ -285,6 +309,12 @@ class RecordingWriter:
                 _publish.discard(self._tmp)
         except RecordingError:
             pass
+
+    def _stop_pool(self) -> None:
+        self._encoded.clear()
+        if self._pool is not None:
+            self._pool.close(cancel=True)
+            self._pool = None
 
     def __enter__(self) -> "RecordingWriter":
         return self
@@ -308,11 +338,14 @@ class RecordingWriter:
         out = np.asarray(monotonic_ns, dtype=np.int64) - self.t0_monotonic_ns
         return int(out) if out.ndim == 0 else out
 
-    def append(self, stream: str, data, t_ns, *, recv_ns=None, device_t=None, seq=None, true_t_ns=None) -> None:
+    def append(self, stream: str, data, t_ns, *, recv_ns=None, device_t=None, seq=None, true_t_ns=None,
+               copy: bool = True) -> None:
         """Append k samples: ``data`` (k, *shape) or one sample (*shape); times (k,).
 
         ``recv_ns``, ``device_t``, ``seq`` are given exactly when the stream was created
         with them; ``true_t_ns`` exactly when the file is simulated (sim=True).
+        ``copy=False`` hands ``data`` over: the caller promises never to change it (the
+        recorder's freshly stacked frames), which saves copying every frame once more.
         """
         self._ready()
         spec = self.specs.get(stream)
@@ -342,7 +375,7 @@ class RecordingWriter:
         if k == 0:
             return
         for name, column in columns.items():
-            self._queue(f"{stream}/{name}", column)
+            self._queue(f"{stream}/{name}", column, copy=copy or name != spec.data_name)
         if self.sim:
             self._queue(f"sim/{stream}/true_t_ns", self._column(stream, "true_t_ns", true_t_ns, k, np.int64))
         self.appended[stream] += k
@@ -421,10 +454,14 @@ class RecordingWriter:
         for key, value in attrs.items():
             group.attrs[key] = json.dumps(value)
 
-    def _queue(self, path: str, rows: np.ndarray) -> None:
+    def _queue(self, path: str, rows: np.ndarray, copy: bool = True) -> None:
         # A copy: callers may reuse their buffers (a capture loop refilling one frame
         # array) before the flush writes these rows.
-        rows = np.array(rows, copy=True)
+        rows = np.array(rows, copy=True) if copy else np.ascontiguousarray(rows)
+        codec = self._codecs.get(path)
+        if codec is not None:
+            # compressed now, in the pool; the flush writes the finished chunks in order
+            self._encoded.setdefault(path, []).extend(self._pool.encode(codec, rows))
         self._pending.setdefault(path, []).append(rows)
         self._pending_bytes += rows.nbytes
         if self._oldest_pending is None:
@@ -457,9 +494,16 @@ class RecordingWriter:
     def _write_pending(self) -> None:
         try:
             for path, parts in self._pending.items():
-                rows = parts[0] if len(parts) == 1 else np.concatenate(parts)
                 ds = self._ds[path]
                 n = ds.shape[0]
+                encoded = self._encoded.pop(path, None)
+                if encoded is not None:
+                    k = sum(len(p) for p in parts)
+                    ds.resize(n + k, axis=0)
+                    write_chunks(ds, n, encoded)
+                    self.bytes_written += sum(p.nbytes for p in parts)
+                    continue
+                rows = parts[0] if len(parts) == 1 else np.concatenate(parts)
                 ds.resize(n + len(rows), axis=0)
                 ds[n:] = rows
                 if path != "events":
@@ -485,6 +529,7 @@ class RecordingWriter:
             self._fail(f"writing failed ({text}); the file keeps what was flushed before")
         finally:
             self._pending.clear()
+            self._encoded.clear()
             self._pending_bytes = 0
             self._oldest_pending = None
 
