@@ -98,8 +98,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", metavar="RIG.toml", help="rig file to update with --write")
     p.add_argument("--write", action="store_true", help="write the lag into the rig file")
     p.add_argument("--max-lag-ms", type=_positive(float), default=400.0, help="largest lag searched (default 400; keep under half the rocking period)")
+    p.add_argument("--stream", choices=("video", "ft"), default="video",
+                   help="which stream's lag behind the pose: video (default) or ft (rock the probe while pressing); "
+                   "--write stores it as video_lag_ms or ft_lag_ms")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(handler="usdemo.commands.record:calibrate_time")
+
+    p = sub.add_parser(
+        "retime",
+        help="refine a finished recording's timestamps with a clock fit over the whole session",
+        description="While recording, each sample is stamped from the samples before it. After the "
+        "recording, the stored device clock and receive times of every sample are fitted again over "
+        "windows centred on each sample. The refined times go into /<stream>/t_ns, the live ones are "
+        "kept in /<stream>/t_ns_live; device_t and recv_ns are never changed. Running it again gives "
+        "the same result.",
+    )
+    p.add_argument("file", metavar="FILE.h5")
+    p.add_argument("--dry-run", action="store_true", help="report what would change; write nothing")
+    p.add_argument("--window-s", type=_positive(float), default=60.0, help="fit window in seconds (default 60)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(handler="usdemo.commands.record:retime")
 
     p = sub.add_parser(
         "recover",

@@ -28,13 +28,23 @@ import numpy as np
 from usdemo.acquire.clock import TimeMapper, mapper_for
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.errors import DeviceError, RecordingError
+from usdemo.recording.schema import DEVICE_T_MISSING
 from usdemo.recording.writer import DiskFullError
 
 log = logging.getLogger(__name__)
 
 MIN_FREE_BYTES = 512 * 1024**2  # stop before the disk is full, with room to close the file
 WRITE_PERIOD_S = 0.02  # how often the writer drains the queues
-PREROLL_S = 2.0  # devices stream this long before t=0 so clock fits are past their warm-up at the start
+# Frames waiting for the compression threads, in seconds of video: past this, new frames
+# are dropped (and counted) rather than letting the flush wait on a backlog while the
+# pose and force queues fill: on an overloaded machine video gives way first.
+MAX_ENCODE_BACKLOG_S = 0.5
+PREROLL_S = 2.0
+_INTEGER_CLOCK_UNITS = ("us", "ns", "seq")  # device clocks that count whole ticks (usdemo.acquire.clock)
+
+
+def _integer_clock(device_clock: str | None) -> bool:
+    return bool(device_clock) and str(device_clock).split("_")[0] in _INTEGER_CLOCK_UNITS  # devices stream this long before t=0 so clock fits are past their warm-up at the start
 
 
 @dataclasses.dataclass
@@ -164,7 +174,8 @@ class _StreamWorker:
         self.lag_ns = lag_ns  # temporal calibration: this stream's samples are stamped this much late
         self.truth = truth
         self.recording = False
-        self.queue_drops = 0
+        self.queue_drops = 0  # counted by the reader thread (queue full)
+        self.backlog_drops = 0  # counted by the writer thread (compression backlog): one writer per counter
         self.stop = threading.Event()
         self.error = ""
         self._recent: collections.deque = collections.deque(maxlen=16384)  # receive times, for the live rate
@@ -208,7 +219,7 @@ class _StreamWorker:
         clock = self.mapper.state()
         return StreamStatus(
             name=self.name, source=self.info.source, connected=bool(st.get("connected")), received=st["received"],
-            written=written, dropped=st["dropped"], queue_drops=self.queue_drops, gaps=st["gaps"],
+            written=written, dropped=st["dropped"], queue_drops=self.queue_drops + self.backlog_drops, gaps=st["gaps"],
             crc_errors=st["crc_errors"], reconnects=st["reconnects"], rate_hz=self.rate_hz(now_ns),
             nominal_rate_hz=self.info.nominal_rate_hz, clock_offset_ms=clock.offset_s * 1e3,
             clock_drift_ppm=clock.drift_ppm, clock_ok=clock.ok, last_error=self.error or st["last_error"],
@@ -438,9 +449,15 @@ class Recorder:
         self._roi = acq.roi.hold()
         streams, frame_shape = {}, None
         for name, info in acq.infos.items():
+            clock_attrs = {"device_clock": info.device_clock or ""}
+            if info.device_clock_hz:
+                clock_attrs["device_clock_hz"] = float(info.device_clock_hz)
+            if info.device_clock_wrap:
+                clock_attrs["device_clock_wrap"] = int(info.device_clock_wrap)
             streams[name] = {"nominal_rate_hz": float(info.nominal_rate_hz), "source": info.source, "units": info.units,
                              "has_recv": True, "has_device_t": info.device_clock is not None, "has_seq": True,
-                             "attrs": {"device_clock": info.device_clock or ""}}
+                             "device_t_dtype": "int64" if _integer_clock(info.device_clock) else "float64",
+                             "attrs": clock_attrs}
             if name == "video":
                 frame_shape = tuple(acq.roi.shape()[:2])
         attrs = dict(self.extra_attrs)
@@ -468,6 +485,7 @@ class Recorder:
         for w in acq.workers.values():
             w.queue.drain()
             w.queue_drops = 0
+            w.backlog_drops = 0
             w.recording = True
         self._writer.event(0, "start", attrs["rig"][:200])
         for name, info in acq.infos.items():
@@ -578,6 +596,9 @@ class Recorder:
         stamped = [s for s in stamped if s.t_host_ns >= self._t0_ns]
         if not stamped:
             return
+        if name == "video" and self._writer.encode_backlog() > max(8, MAX_ENCODE_BACKLOG_S * w.info.nominal_rate_hz):
+            w.backlog_drops += len(stamped)
+            return
         samples = [s.sample for s in stamped]
         if name == "video":
             roi = self._roi
@@ -592,7 +613,11 @@ class Recorder:
         recv = np.fromiter((s.recv_ns - self._t0_ns for s in samples), dtype=np.int64, count=len(samples))
         device_t = None
         if w.info.device_clock is not None:
-            device_t = np.array([np.nan if s.device_t is None else float(s.device_t) for s in samples])
+            if _integer_clock(w.info.device_clock):  # exact: ns since 1970 need 61 bits, a float64 has 53
+                device_t = np.array([DEVICE_T_MISSING if s.device_t is None else int(s.device_t) for s in samples],
+                                    dtype=np.int64)
+            else:
+                device_t = np.array([np.nan if s.device_t is None else float(s.device_t) for s in samples])
         seq = np.array([-1 if s.seq is None else int(s.seq) for s in samples], dtype=np.int64)
         true_t = None
         if w.truth is not None:
@@ -620,7 +645,7 @@ class Recorder:
             connected[name] = bool(stats["connected"])
             kind = "reconnect" if connected[name] else "disconnect"
             self._writer.event(now, kind, f"{name}: {stats['last_error']}"[:200])
-        lost = stats["dropped"] + w.queue_drops
+        lost = stats["dropped"] + w.queue_drops + w.backlog_drops
         # one drop event per stream per second at most: a lossy link must not flood /events
         if lost > upstream[name] and now - self._last_drop_event.get(name, -(10**18)) >= 1_000_000_000:
             self._writer.event(now, "drop", f"{name}: {lost - upstream[name]} samples lost ({lost} in all)")
@@ -628,7 +653,7 @@ class Recorder:
             self._last_drop_event[name] = now
         counters = {k: int(stats[k]) for k in ("received", "dropped", "gaps", "duplicates", "reordered",
                                                 "crc_errors", "resyncs", "reconnects")}
-        counters["dropped"] += w.queue_drops
+        counters["dropped"] += w.queue_drops + w.backlog_drops
         self._writer.set_counters(name, counters)
 
     def _check_disk(self) -> None:

@@ -17,6 +17,12 @@ them is the lag. usdemo does the same, with sub-sample peak interpolation:
 
 The result goes into the rig file's ``[calibration] video_lag_ms``; the recorder then
 subtracts it from every frame's time.
+
+The force sensor has a constant latency of its own (its filter, the Net F/T box's
+buffering) that no clock fit sees either. :func:`calibrate_ft_recording` measures the
+F/T-vs-pose lag the same way: with the probe rocked while pressing, the torque (and the
+lateral force) follow the tilt, so the F/T channel that correlates best with the
+rocking angle is cross-correlated with it; the result goes into ``ft_lag_ms``.
 """
 
 from __future__ import annotations
@@ -143,6 +149,42 @@ def calibrate_recording(path, max_lag_s: float = 0.4, max_frames: int = 3000) ->
     return LagEstimate(lag_s * 1e3, corr, spread * 1e3, len(idx), len(t_pose), ptp_deg, period)
 
 
+def calibrate_ft_recording(path, max_lag_s: float = 0.4) -> LagEstimate:
+    """Estimate the F/T-vs-pose lag from a recording of the probe rocked while pressing.
+
+    ``frames`` of the result counts F/T samples. Raises RecordingError when the
+    recording cannot show a lag (no rocking, or no F/T channel that follows it).
+    """
+    from usdemo.recording import Recording
+
+    with Recording.open(path) as rec:
+        if "ft" not in rec.streams or "imu" not in rec.streams:
+            raise RecordingError(f"{path}: F/T-vs-pose calibration needs both an 'ft' and an 'imu' stream")
+        ft, imu = rec.stream("ft"), rec.stream("imu")
+        wrench = np.asarray(ft.values(), dtype=np.float64)
+        t_ft = np.asarray(ft.t_ns, dtype=np.float64)
+        quats = np.asarray(imu.values(), dtype=np.float64)
+        t_pose = np.asarray(imu.t_ns, dtype=np.float64)
+    if len(t_ft) < 1000 or len(t_pose) < 200:
+        raise RecordingError(f"{path}: too short to calibrate ({len(t_ft)} F/T and {len(t_pose)} pose samples); "
+                             "record at least 10 s of rocking while pressing")
+    ang, ptp_deg = pose_motion(quats)
+    if ptp_deg < 1.0:
+        raise RecordingError(f"{path}: the probe hardly moved ({ptp_deg:.2f} deg); rock it by 5-15 deg at about 1 Hz "
+                             "while pressing, and record again")
+    channels = [wrench[:, k] for k in range(wrench.shape[1]) if np.ptp(wrench[:, k]) > 0]
+    if not channels:
+        raise RecordingError(f"{path}: every F/T channel is constant: is the sensor connected?")
+    fits = [estimate_lag(t_ft, c, t_pose, ang, max_lag_s=max_lag_s) for c in channels]
+    best = int(np.argmax([f[1] for f in fits]))
+    lag_s, corr, _halfwidth, period = fits[best]
+    if corr < 0.5:
+        raise RecordingError(f"{path}: no F/T channel follows the rocking (best correlation {corr:.2f}); "
+                             "press while rocking the probe so the torque changes with the tilt")
+    spread = _segment_spread(t_ft, channels[best], t_pose, ang, max_lag_s, period)
+    return LagEstimate(lag_s * 1e3, corr, spread * 1e3, len(t_ft), len(t_pose), ptp_deg, period)
+
+
 def _segment_spread(t_video, sig, t_pose, ang, max_lag_s, period, segments: int = 4) -> float:
     """Standard error of the lag from disjoint segments of the recording (nan if too short)."""
     edges = np.linspace(t_video[0], t_video[-1], segments + 1)
@@ -156,14 +198,14 @@ def _segment_spread(t_video, sig, t_pose, ang, max_lag_s, period, segments: int 
     return float(np.std(lags, ddof=1) / np.sqrt(len(lags)))
 
 
-def write_lag_to_rig(rig_path, lag_ms: float) -> None:
-    """Set ``[calibration] video_lag_ms`` in a rig file, keeping everything else as written."""
+def write_lag_to_rig(rig_path, lag_ms: float, key: str = "video_lag_ms") -> None:
+    """Set ``[calibration] <key>`` (video_lag_ms, ft_lag_ms) in a rig file, keeping everything else as written."""
     from pathlib import Path
 
     path = Path(rig_path)
     text = path.read_text(encoding="utf-8")
     lines = text.splitlines()
-    value = f"video_lag_ms = {lag_ms:.2f}"
+    value = f"{key} = {lag_ms:.2f}"
     out, in_cal, done = [], False, False
     for line in lines:
         stripped = line.strip()
@@ -172,7 +214,7 @@ def write_lag_to_rig(rig_path, lag_ms: float) -> None:
                 out.append(value)
                 done = True
             in_cal = stripped == "[calibration]"
-        elif in_cal and stripped.split("=")[0].strip() == "video_lag_ms":
+        elif in_cal and stripped.split("=")[0].strip() == key:
             if not done:
                 out.append(value)
                 done = True

@@ -157,20 +157,50 @@ def calibrate_time(args) -> int:
     import dataclasses
     import json
 
-    from usdemo.acquire.temporal import calibrate_recording, write_lag_to_rig
+    from usdemo.acquire.temporal import calibrate_ft_recording, calibrate_recording, write_lag_to_rig
 
     if args.write and not args.rig:
         raise ConfigError("--write needs --rig RIG.toml: the rig file to store the lag in")
     if args.rig and not Path(args.rig).is_file():
         raise ConfigError(f"{args.rig}: rig file not found")
-    est = calibrate_recording(args.file, max_lag_s=args.max_lag_ms / 1e3)
+    stream = getattr(args, "stream", "video")
+    if stream == "ft":
+        est = calibrate_ft_recording(args.file, max_lag_s=args.max_lag_ms / 1e3)
+        text = est.summary().replace("video lag", "F/T lag").replace(" frames,", " F/T samples,")
+    else:
+        est = calibrate_recording(args.file, max_lag_s=args.max_lag_ms / 1e3)
+        text = est.summary()
+    key = f"{stream}_lag_ms"
     if args.json:
         print(json.dumps(dataclasses.asdict(est), indent=2))
     else:
-        print(est.summary())
+        print(text)
     if args.write:
-        write_lag_to_rig(args.rig, est.lag_ms)
-        print(f"wrote [calibration] video_lag_ms = {est.lag_ms:.2f} to {args.rig}")
+        write_lag_to_rig(args.rig, est.lag_ms, key=key)
+        print(f"wrote [calibration] {key} = {est.lag_ms:.2f} to {args.rig}")
     elif not args.json:
-        print(f"to apply it: add video_lag_ms = {est.lag_ms:.2f} under [calibration] in the rig file, or rerun with --rig RIG.toml --write")
+        print(f"to apply it: add {key} = {est.lag_ms:.2f} under [calibration] in the rig file, or rerun with --rig RIG.toml --write")
+    return 0
+
+
+def retime(args) -> int:
+    import dataclasses
+    import json
+
+    from usdemo.recording.retime import retime as do_retime
+
+    result = do_retime(args.file, write=not args.dry_run, window_s=args.window_s)
+    if args.json:
+        print(json.dumps({"path": str(result.path), "written": result.written,
+                          "streams": {k: dataclasses.asdict(v) for k, v in result.streams.items()}}, indent=2))
+        return 0
+    if not result.streams:
+        print(f"{result.path}: no stream has a device clock to refit; nothing changed")
+        return 0
+    for r in result.streams.values():
+        print(r.line())
+    if result.written:
+        print(f"{result.path}: refined times written to /<stream>/t_ns; the live ones kept in /<stream>/t_ns_live")
+    else:
+        print(f"{result.path}: dry run, nothing written")
     return 0

@@ -44,6 +44,11 @@ EVENT_KIND_BYTES = 24
 EVENT_DETAIL_BYTES = 232
 EVENT_DTYPE = np.dtype([("t_ns", "<i8"), ("kind", f"S{EVENT_KIND_BYTES}"), ("detail", f"S{EVENT_DETAIL_BYTES}")])
 
+# An int64 ``device_t`` column (integer device clocks: microseconds, sequence numbers,
+# OpenIGTLink ns since 1970, which float64 would round to 256 ns) marks "no device time"
+# with this; float64 columns (older files, clocks in fractional units) use NaN.
+DEVICE_T_MISSING = np.iinfo(np.int64).min
+
 # Per-frame ground truth the phantom writes under /sim/video/ (name: dtype, per-frame shape).
 SIM_FRAME_TRUTH: dict[str, tuple[str, tuple[int, ...]]] = {
     "q_star": ("float32", ()),

@@ -310,6 +310,10 @@ class RecordingWriter:
         except RecordingError:
             pass
 
+    def encode_backlog(self) -> int:
+        """Frames handed to the compression threads and not compressed yet."""
+        return sum(1 for futures in self._encoded.values() for fut in futures if not fut.done())
+
     def _stop_pool(self) -> None:
         self._encoded.clear()
         if self._pool is not None:
