@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-COMMANDS = ["simulate", "info", "record", "recover", "devices", "simdev", "calibrate-time", "demo", "labels"]
+COMMANDS = ["simulate", "info", "record", "recover", "retime", "devices", "simdev", "calibrate-time", "demo", "labels"]
 
 
 def usdemo(*args, timeout=300):

@@ -244,10 +244,14 @@ def retime(path, *, write: bool = True, window_s: float = 60.0) -> RetimeResult:
     path = Path(path)
     results: dict[str, StreamRetime] = {}
     refined: dict[str, np.ndarray] = {}
+    from usdemo.recording.recover import _assert_no_live_writer
+
+    if path.exists():
+        _assert_no_live_writer(path)  # a running recorder holds a lock on its file
     with Recording.open(path) as rec:
         if rec.live:
-            raise RecordingError(f"{path}: the recording is still being written (or its writer crashed): "
-                                 f"wait until it is closed, or run `usdemo recover {path}` first")
+            raise RecordingError(f"{path}: the file is marked as still being written (its writer crashed): "
+                                 f"run `usdemo recover {path}` first")
         lags = _lags_ns(rec)
         truth = rec.sim_truth() or {}
         for name in rec.streams:
