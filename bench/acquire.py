@@ -390,6 +390,8 @@ def main() -> None:
     ap.add_argument("--sensors", action="store_true", help="replay probe: IMU 200 Hz and F/T 1000 Hz twins alongside")
     ap.add_argument("--preview", action="store_true", help="replay probe: an offscreen video preview drawing at 25 Hz")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
+    ap.add_argument("--paper-only", action="store_true",
+                    help="only the paper-rates run (timestamps, live and re-timed), not the rate probes")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory(prefix="usdemo-bench-")
     folder = args.out or Path(tmp.name)
@@ -419,8 +421,23 @@ def main() -> None:
     print(f"  file {comp['_bytes'] / 1e6:.0f} MB, {mb_s:.1f} MB/s written ({mb_s / disk * 100:.1f}% of the raw disk speed)")
     print(f"  writer thread CPU {writer_cpu / wall * 100:.1f}% of one core; whole process (rig + twins + renderer) "
           f"{proc / wall * 100:.0f}% of one core")
-    report["runs"].append(sim_row("paper rates", path, comp, final, seconds=args.seconds, disk=disk,
-                                  writer_cpu_share=writer_cpu / wall, process_cpu_share=proc / wall))
+    row = sim_row("paper rates", path, comp, final, seconds=args.seconds, disk=disk,
+                  writer_cpu_share=writer_cpu / wall, process_cpu_share=proc / wall)
+    # the offline re-timing pass on the same file: live against refitted, against the truth
+    from usdemo.recording.retime import retime
+
+    rt = retime(path)
+    print("  after `usdemo retime` (whole-session fit), error vs truth p50 / p99 (ms):")
+    for name, r in rt.streams.items():
+        print(f"    {name:<4} live {r.error_live_p50_ms:.3f} / {r.error_live_p99_ms:.3f}  ->  retimed "
+              f"{r.error_p50_ms:.3f} / {r.error_p99_ms:.3f}")
+        row["streams"][name].update(retimed_err_p50_ms=r.error_p50_ms, retimed_err_p99_ms=r.error_p99_ms,
+                                    retimed_drift_ppm=r.drift_ppm)
+    report["runs"].append(row)
+    if args.paper_only:
+        _write_json(args.json, report)
+        tmp.cleanup()
+        return
 
     # 3: highest sustained rates
     print("\nhighest sustained rates (each probe alone):")

@@ -15,17 +15,24 @@ Scenarios:
                  so this is decode time
 
 Each line gives the wall time (what a person waits) and the GUI thread's CPU time, which
-other programs sharing the cores cannot inflate. ``--decoder thread`` decodes in a thread
-of the GUI process instead of the helper process, for comparison.
+other programs sharing the cores cannot inflate. ``--decoder`` names who decodes, or
+several separated by commas to compare them in the same run: ``process`` (the helper
+process), ``thread`` (a thread of the GUI process, through h5py), ``chunks`` (chunks read
+directly and decompressed in parallel threads that release the GIL). ``--busy N`` runs N
+CPU-bound processes beside the benchmark (the issue's "one other CPU-bound process").
+``--json FILE`` writes p50/p95 per scenario (held, back_to_back, label, jump) and size.
 
-    .venv/bin/python bench/annotate.py [--seconds-640 10] [--seconds-1080 5] [--dir DIR] [--decoder thread]
+    .venv/bin/python bench/annotate.py [--seconds-640 10] [--seconds-1080 5] [--dir DIR]
+                                       [--decoder process,chunks] [--busy 1] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -45,6 +52,7 @@ from usdemo.sim.record import SimulateConfig, simulate_recording  # noqa: E402
 from usdemo.study import Study  # noqa: E402
 
 GOAL_MS = 16.0
+SCENARIO_KEYS = {"step @30 Hz": "held", "step burst": "back_to_back", "label 1 (fsync)": "label", "random jump": "jump"}
 
 
 class PaintCounter(QObject):
@@ -139,13 +147,32 @@ def bench_one(app, tab, counter, path: Path, rng) -> dict:
     return results
 
 
+def scenario_row(rows) -> dict:
+    wall, cpu = np.asarray(rows).T
+    return {"p50_ms": float(np.percentile(wall, 50)), "p95_ms": float(np.percentile(wall, 95)),
+            "max_ms": float(wall.max()), "cpu_p50_ms": float(np.percentile(cpu, 50)),
+            "cpu_p95_ms": float(np.percentile(cpu, 95)), "n": int(len(rows))}
+
+
+def start_busy(n: int) -> list[subprocess.Popen]:
+    """N processes that each keep a core busy (pure Python loop) until killed."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds-640", type=float, default=10.0)
     parser.add_argument("--seconds-1080", type=float, default=5.0)
     parser.add_argument("--dir", help="keep the recordings here (default: a temporary folder)")
-    parser.add_argument("--decoder", choices=("process", "thread"), default="process")
+    parser.add_argument("--decoder", default="process",
+                        help="process, thread or chunks; several separated by commas are run in turn")
+    parser.add_argument("--busy", type=int, default=0, help="CPU-bound processes to run beside (default 0)")
+    parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args()
+    decoders = [d.strip() for d in args.decoder.split(",") if d.strip()]
+    for d in decoders:
+        if d not in ("process", "thread", "chunks"):
+            parser.error(f"--decoder: {d!r} is not one of process, thread, chunks")
     work = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="usdemo-bench-annotate-"))
     os.environ.setdefault("USDEMO_CONFIG_DIR", str(work / "config"))
     study = Study.open(work / "study")
@@ -155,31 +182,52 @@ def main() -> int:
         make_recording(study.recordings_dir, (1920, 1080), args.seconds_1080),
     ]
     app = QApplication.instance() or QApplication([])
-    shutil.rmtree(study.labels_dir, ignore_errors=True)
-    tab = AnnotateTab(study, annotator="bench", decoder=args.decoder)
-    tab.resize(1600, 1000)
-    tab.show()
-    counter = PaintCounter()
-    tab.frame_view.viewport().installEventFilter(counter)
-    rng = np.random.default_rng(0)
-    print(f"\nkey -> frame painted, offscreen Qt, window 1600x1000, frames decoded by a {args.decoder}, goal p95 <= {GOAL_MS:g} ms")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from acquire import machine
+
+    report = {"bench": "annotate", "machine": machine(), "busy": args.busy, "runs": []}
+    busy = start_busy(args.busy)
+    print(f"\nkey -> frame painted, offscreen Qt, window 1600x1000, goal p95 <= {GOAL_MS:g} ms; "
+          f"{args.busy} CPU-bound process(es) beside")
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     try:
-        for path in paths:
-            results = bench_one(app, tab, counter, path, rng)
-            stats, capacity, ahead, behind = results.pop("_stats")
-            print(f"\n{path.name}  (cache {capacity} frames, {ahead} ahead / {behind} behind)")
-            print(f"  {'':16s} {'wall ms (key -> painted)':34s}   {'GUI-thread CPU ms':30s}")
-            for name, rows in results.items():
-                wall, cpu = np.asarray(rows).T
-                goal = "" if name == "random jump" else ("  ok" if np.percentile(wall, 95) <= GOAL_MS else "  over goal")
-                print(f"  {name:16s} {figures(wall)}   {figures(cpu)}  n={len(rows)}{goal}")
-            print(f"  cache: {stats.hits} hits, {stats.misses} misses, {stats.decoded} decoded")
+        for decoder in decoders:
+            shutil.rmtree(study.labels_dir, ignore_errors=True)
+            tab = AnnotateTab(study, annotator="bench", decoder=decoder)
+            tab.resize(1600, 1000)
+            tab.show()
+            counter = PaintCounter()
+            tab.frame_view.viewport().installEventFilter(counter)
+            rng = np.random.default_rng(0)
+            try:
+                for path in paths:
+                    results = bench_one(app, tab, counter, path, rng)
+                    stats, capacity, ahead, behind = results.pop("_stats")
+                    size = path.stem.split("_")[-1]
+                    print(f"\n{path.name}, decoder {decoder}  (cache {capacity} frames, {ahead} ahead / {behind} behind)")
+                    print(f"  {'':16s} {'wall ms (key -> painted)':34s}   {'GUI-thread CPU ms':30s}")
+                    run = {"decoder": decoder, "size": size, "scenarios": {}, "loadavg_after": list(os.getloadavg()),
+                           "cache": {"hits": stats.hits, "misses": stats.misses, "decoded": stats.decoded}}
+                    for name, rows in results.items():
+                        wall, cpu = np.asarray(rows).T
+                        goal = "" if name == "random jump" else ("  ok" if np.percentile(wall, 95) <= GOAL_MS else "  over goal")
+                        print(f"  {name:16s} {figures(wall)}   {figures(cpu)}  n={len(rows)}{goal}")
+                        run["scenarios"][SCENARIO_KEYS[name]] = scenario_row(rows)
+                    print(f"  cache: {stats.hits} hits, {stats.misses} misses, {stats.decoded} decoded")
+                    report["runs"].append(run)
+            finally:
+                tab.shutdown()
         print(f"\nload average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())} (other programs on these cores inflate the wall times, not the CPU times)")
     finally:
-        tab.shutdown()
+        for p in busy:
+            p.kill()
+            p.wait()
         if not args.dir:
             shutil.rmtree(work, ignore_errors=True)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"figures written to {args.json}")
     return 0
 
 
