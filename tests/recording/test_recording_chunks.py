@@ -101,3 +101,24 @@ def test_filters_without_a_codec_keep_the_hdf5_path(tmp_path):
         assert w.video_writer == "parallel"
     with Recording.open(tmp_path / "z.h5") as rec:
         assert int(rec.frame(0).sum()) == 7 * 8 * 8 * 3
+
+
+def test_frame_decoder_reads_frames_in_parallel_and_reports_bad_ones(tmp_path):
+    from usdemo.recording.chunks import FrameDecoder
+
+    data = make_data()
+    for compression in ("lz4", "zstd-1"):
+        path = tmp_path / f"{compression}.h5"
+        write_full(path, data, compression=compression)
+        with Recording.open(path) as rec:
+            dec = FrameDecoder(rec, threads=2)
+            try:
+                assert (dec.codec is not None) == (compression == "lz4")
+                out = dec.decode([3, 0, 7, 10_000])
+                assert [i for i, _ in out] == [3, 0, 7, 10_000]
+                for i, frame in out[:3]:
+                    np.testing.assert_array_equal(frame, data["video"]["data"][i])
+                    assert not frame.flags.writeable
+                assert isinstance(out[3][1], Exception)
+            finally:
+                dec.close()

@@ -181,3 +181,46 @@ def read_chunk(ds: h5py.Dataset, index: int, codec: ChunkCodec) -> np.ndarray:
     if len(plain) != size:
         raise ValueError(f"chunk {index} of {ds.name} holds {len(plain)} bytes, expected {size}")
     return np.frombuffer(plain, dtype=ds.dtype).reshape(shape)
+
+
+class FrameDecoder:
+    """Frames of a recording's ``/video/frames`` read as raw chunks and decoded in parallel.
+
+    Each frame is one chunk: ``read_direct_chunk`` fetches its stored bytes (a short
+    read under h5py's lock) and the codec decompresses them with the GIL released, so
+    several frames decode at once on several cores while the GUI thread keeps running.
+    The array handed back wraps the decompressed buffer itself (read-only, no copy).
+    A dataset whose filter has no codec here is read through h5py instead.
+    """
+
+    def __init__(self, recording, threads: int | None = None):
+        self._ds = recording.stream("video").data
+        self.codec = codec_for(self._ds)
+        self._pool = ChunkPool(threads, name="usdemo-decode")
+        self.threads = self._pool.threads
+
+    def _one(self, index: int) -> np.ndarray:
+        if self.codec is not None:
+            try:
+                return read_chunk(self._ds, index, self.codec)
+            except ValueError:
+                raise
+            except (OSError, KeyError, RuntimeError):
+                pass  # e.g. a chunk never written (fill value): let HDF5 say what is there
+        frame = self._ds[index]
+        frame.flags.writeable = False
+        return frame
+
+    def decode(self, indices) -> list[tuple[int, np.ndarray | BaseException]]:
+        """Decode ``indices`` in parallel; (index, frame or the exception) in the order given."""
+        futures = [(int(i), self._pool.submit(self._one, int(i))) for i in indices]
+        out = []
+        for i, fut in futures:
+            try:
+                out.append((i, fut.result()))
+            except Exception as exc:  # reported per frame by the caller
+                out.append((i, exc))
+        return out
+
+    def close(self) -> None:
+        self._pool.close(cancel=True)
