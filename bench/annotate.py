@@ -151,7 +151,8 @@ def scenario_row(rows) -> dict:
     wall, cpu = np.asarray(rows).T
     return {"p50_ms": float(np.percentile(wall, 50)), "p95_ms": float(np.percentile(wall, 95)),
             "max_ms": float(wall.max()), "cpu_p50_ms": float(np.percentile(cpu, 50)),
-            "cpu_p95_ms": float(np.percentile(cpu, 95)), "n": int(len(rows))}
+            "cpu_p95_ms": float(np.percentile(cpu, 95)), "n": int(len(rows)),
+            "wall_ms": [round(float(v), 3) for v in wall]}
 
 
 def start_busy(n: int) -> list[subprocess.Popen]:
