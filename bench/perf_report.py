@@ -66,7 +66,7 @@ def acquire_section(reports: list[dict]) -> list[str]:
             whole = all(st["recorded_fraction"] == 1.0 for st in r["streams"].values())
             out.append(f"- {probe}: the parallel writer recorded {_pct(fp)} of the frames, the serial one "
                        f"{_pct(fs)} in the same run ({'more' if fp > fs else 'not more'}); "
-                       f"{'complete' if whole else 'incomplete (see the table)'} with the parallel writer.")
+                       f"{'every stream complete' if whole else 'not every stream complete'} with the parallel writer.")
     return out
 
 
