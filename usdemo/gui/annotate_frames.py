@@ -6,7 +6,11 @@ decodes: it takes frames out of the cache, and a worker thread keeps the cache f
 ahead of the cursor in the direction it moves (and a little behind it, for stepping
 back). The worker has the decoding done by a helper process
 (:mod:`usdemo.gui.annotate_decoder`: h5py holds the GIL while it decodes), and decodes
-itself only while that process starts or if it cannot. It also reads the windows of
+itself only while that process starts or if it cannot. With ``decoder="chunks"`` there
+is no process: frames are read as raw chunks and decompressed by a few threads at once
+(:class:`usdemo.recording.chunks.FrameDecoder`; lz4 releases the GIL), a batch of the
+frames ahead at a time, and the cache keeps each decompressed buffer itself, no copy
+into a slot. It also reads the windows of
 force and pose samples the plots show, so once a recording is open the GUI thread does
 not touch the file.
 
@@ -27,6 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from usdemo.errors import UsdemoError
 from usdemo.gui.annotate_decoder import DecoderProcess, make_pool, read_frame_into
+from usdemo.recording.chunks import FrameDecoder
 
 DEFAULT_BUDGET_BYTES = 256 * 1024 * 1024
 MAX_AHEAD, MAX_BEHIND = 64, 16
@@ -107,13 +112,14 @@ class FrameCache:
     ``on_frame(index)`` is called (in the worker) when the frame the cursor is on
     enters the cache, ``on_window(window)`` when a window asked for with
     :meth:`request_window` is read, ``on_error(message)`` for what cannot be read.
-    ``decoder`` is ``"process"`` (a helper process, the worker thread meanwhile) or
-    ``"thread"`` (the worker thread only). The cache owns the recording and closes it.
+    ``decoder`` is ``"process"`` (a helper process, the worker thread meanwhile),
+    ``"thread"`` (the worker thread only) or ``"chunks"`` (raw chunks decompressed by
+    several threads in parallel). The cache owns the recording and closes it.
     """
 
     def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "process"):
-        if decoder not in ("process", "thread"):
-            raise ValueError(f"decoder must be 'process' or 'thread', not {decoder!r}")
+        if decoder not in ("process", "thread", "chunks"):
+            raise ValueError(f"decoder must be 'process', 'thread' or 'chunks', not {decoder!r}")
         self._rec = recording
         self.n_frames = int(recording.n_frames)
         h, w = recording.frame_shape
@@ -124,7 +130,12 @@ class FrameCache:
         self.behind = max(1, min(MAX_BEHIND, self.capacity // 6))
         self.on_frame, self.on_window, self.on_error = on_frame, on_window, on_error
         self.stats = CacheStats()
-        self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder == "process")
+        self._chunks: FrameDecoder | None = None
+        if decoder == "chunks":
+            self._chunks = FrameDecoder(recording)
+            self._pool, self._shm = [None] * self.capacity, None  # slots hold the decoders' own buffers
+        else:
+            self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder == "process")
         self._process = None
         if self._shm is not None:
             try:
@@ -148,7 +159,9 @@ class FrameCache:
 
     @property
     def decoder(self) -> str:
-        """Who decodes now: ``process`` once the helper runs, else ``thread``."""
+        """Who decodes now: ``chunks``, ``process`` once the helper runs, else ``thread``."""
+        if self._chunks is not None:
+            return "chunks"
         return "process" if self._process is not None and self._process.ready else "thread"
 
     # -- the GUI side --------------------------------------------------------------------
@@ -213,6 +226,8 @@ class FrameCache:
         self._thread.join(timeout=10)
         if self._process is not None:
             self._process.close()
+        if self._chunks is not None:
+            self._chunks.close()
         self._slot_of.clear()
         self._pool = None
         if self._shm is not None:
@@ -254,11 +269,15 @@ class FrameCache:
                 todo = todo[1:]
             if window is not None:
                 self._read_window(*window)
-            for i in todo:
+            batch = 1 if self._chunks is None else 2 * self._chunks.threads
+            for k in range(0, len(todo), batch):
                 with self._cond:
                     if self._stopping or self._generation != generation or self._window is not None:
                         break
-                self._decode(i)
+                if self._chunks is None:
+                    self._decode(todo[k])
+                else:
+                    self._decode_chunks(todo[k:k + batch])
             else:
                 with self._cond:
                     if self._generation == generation:
@@ -281,7 +300,38 @@ class FrameCache:
                 return self._slot_of.pop(victim)
         raise RuntimeError("frame cache: every slot is protected")  # capacity > plan + 1 by construction
 
+    def _decode_chunks(self, indices: list[int]) -> None:
+        """Decode several frames at once in the chunk decoder's threads."""
+        with self._cond:
+            indices = [i for i in indices if i not in self._slot_of]
+            slots = []
+            for _ in indices:
+                try:
+                    slots.append(self._take_slot())
+                except RuntimeError:
+                    break
+            indices = indices[:len(slots)]
+        for (index, frame), slot in zip(self._chunks.decode(indices), slots):
+            if isinstance(frame, BaseException):
+                with self._cond:
+                    self._free.append(slot)
+                    self._failed.add(index)
+                    self._cond.notify_all()
+                self._report(f"frame {index} cannot be read ({frame})" if not isinstance(frame, UsdemoError) else str(frame))
+                continue
+            with self._cond:
+                self._pool[slot] = frame
+                self._slot_of[index] = slot
+                self.stats.decoded += 1
+                self._cond.notify_all()
+                wanted = index == self._target[0]
+            if wanted and self.on_frame is not None:
+                self.on_frame(index)
+
     def _decode(self, index: int) -> None:
+        if self._chunks is not None:
+            self._decode_chunks([index])
+            return
         with self._cond:
             if index in self._slot_of:
                 return
