@@ -132,7 +132,8 @@ class FrameCache:
         self.stats = CacheStats()
         self._chunks: FrameDecoder | None = None
         if decoder == "chunks":
-            self._chunks = FrameDecoder(recording)
+            # frames kept in the byte order Qt paints without converting (see FrameDecoder)
+            self._chunks = FrameDecoder(recording, bgrx=True)
             self._pool, self._shm = [None] * self.capacity, None  # slots hold the decoders' own buffers
         else:
             self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder == "process")
@@ -166,10 +167,18 @@ class FrameCache:
 
     # -- the GUI side --------------------------------------------------------------------
     def get(self, index: int) -> np.ndarray | None:
-        """The decoded frame if cached (never decodes), else None.
+        """The decoded frame (H, W, 3 RGB) if cached (never decodes), else None.
 
         The frame returned is kept until another one is taken: it is the one on screen.
         """
+        frame = self.get_for_display(index)
+        if frame is not None and frame.shape[-1] == 4:
+            return frame[..., 2::-1]  # the RGB view of B, G, R, X: no copy
+        return frame
+
+    def get_for_display(self, index: int) -> np.ndarray | None:
+        """Like :meth:`get`, in the layout the cache holds: (H, W, 3) RGB, or with the
+        ``chunks`` decoder (H, W, 4) B, G, R, 255, which is Qt's ``QImage.Format_RGB32``."""
         with self._cond:
             slot = self._slot_of.get(index)
             if slot is None:

@@ -191,23 +191,36 @@ class FrameDecoder:
     several frames decode at once on several cores while the GUI thread keeps running.
     The array handed back wraps the decompressed buffer itself (read-only, no copy).
     A dataset whose filter has no codec here is read through h5py instead.
+
+    With ``bgrx=True`` each frame comes back as (H, W, 4) uint8 in B, G, R, 255 order:
+    the byte layout of Qt's ``QImage.Format_RGB32`` on a little-endian machine, which
+    Qt paints without converting (an RGB888 image is converted on every paint, several
+    ms at 1080p on the GUI thread). The conversion runs in the decoding threads
+    (OpenCV releases the GIL); ``frame[..., 2::-1]`` is the RGB view of it.
     """
 
-    def __init__(self, recording, threads: int | None = None):
+    def __init__(self, recording, threads: int | None = None, *, bgrx: bool = False):
         self._ds = recording.stream("video").data
         self.codec = codec_for(self._ds)
+        self.bgrx = bool(bgrx)
         self._pool = ChunkPool(threads, name="usdemo-decode")
         self.threads = self._pool.threads
 
     def _one(self, index: int) -> np.ndarray:
+        frame = None
         if self.codec is not None:
             try:
-                return read_chunk(self._ds, index, self.codec)
+                frame = read_chunk(self._ds, index, self.codec)
             except ValueError:
                 raise
             except (OSError, KeyError, RuntimeError):
                 pass  # e.g. a chunk never written (fill value): let HDF5 say what is there
-        frame = self._ds[index]
+        if frame is None:
+            frame = self._ds[index]
+        if self.bgrx:
+            import cv2
+
+            frame = cv2.cvtColor(frame, cv2.COLOR_RGB2BGRA)  # alpha 255: Qt's RGB32 bytes
         frame.flags.writeable = False
         return frame
 
