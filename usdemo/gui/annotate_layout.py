@@ -16,6 +16,7 @@ from PySide6.QtWidgets import (
 )  # fmt: skip
 
 from usdemo.gui.annotate_keys import KEY_HELP
+from usdemo.gui.frame_image import FrameImageItem
 from usdemo.gui.annotate_player import SPEEDS
 from usdemo.gui.annotate_plots import SignalPlots
 from usdemo.gui.annotate_review import ReviewPanel
@@ -77,7 +78,7 @@ def setup_ui(tab) -> None:
     tab.frame_view.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
     tab.frame_box = pg.ViewBox(lockAspect=True, invertY=True, enableMenu=False)
     tab.frame_view.setCentralItem(tab.frame_box)
-    tab.image = pg.ImageItem(axisOrder="row-major")
+    tab.image = FrameImageItem(axisOrder="row-major")
     tab.frame_box.addItem(tab.image)
     tab.plots = SignalPlots()
     tab.plots.window_wanted.connect(lambda t0, t1: tab.cache and tab.cache.request_window(t0, t1))

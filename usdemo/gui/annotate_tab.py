@@ -49,7 +49,7 @@ class AnnotateTab(QWidget):
     frame_shown = Signal(int)  # a frame was put on screen
     status = Signal(str)  # a one-line message for the window's status bar
 
-    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "process"):
+    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "chunks"):
         super().__init__(parent)
         self.study = study
         self.store = LabelStore.for_study(study.root)
@@ -323,10 +323,10 @@ class AnnotateTab(QWidget):
             self.cache.request(self._wanted, self._direction)
 
     def _put_frame(self, frame: int) -> bool:
-        image = self.cache.get(frame)
+        image = self.cache.get_for_display(frame)  # with the chunks decoder: Qt's RGB32 bytes, no copy
         if image is None:
             return False
-        self.image.setImage(image, autoLevels=False)
+        self.image.set_frame(image)
         self.displayed = frame
         self.frame_shown.emit(frame)
         return True
