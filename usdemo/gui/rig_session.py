@@ -73,7 +73,9 @@ class RigSession:
         self.config = config or simulated_config()
         self.rig: Rig | None = None
         self.acquisition: Acquisition | None = None
-        self.state = "stopped"  # "starting", "running", "failed", "stopped"
+        self.state = "stopped"  # "starting", "running", "failed", "paused" (not needed now), "stopped"
+        self.needed = True  # something shows the devices (the Acquire tab): see set_needed
+        self._pause_reason = ""
         self.error = ""
         self.recorder: Recorder | None = None
         self.stopping = False
@@ -118,6 +120,7 @@ class RigSession:
         rec = self.recorder
         if rec is not None and rec.state == "stopped":
             self._recording_ended(rec)
+        self._apply_needed()
         notices = list(self._notices)
         self._notices.clear()
         return notices
@@ -163,6 +166,38 @@ class RigSession:
             self.note("error", f"{STREAM_TITLES.get(name, name)} did not connect: {why}")
         if not self.acquisition.failed:
             self.note("info", f"{self.config.name}: all devices running")
+
+    # -- running only while needed ------------------------------------------------------------
+    def set_needed(self, needed: bool, reason: str = "") -> None:
+        """Whether anything needs the devices now (the GUI: the Acquire tab is shown).
+
+        Not needed, they stop (the simulated rig's renderer and twins with them) and the
+        state is "paused", with ``reason`` in the notice; but never while a recording is
+        on: then they stop once it has ended. Needed again, they start again. Applied at
+        once, or as soon as the background job running now has finished (:meth:`poll`).
+        """
+        self.needed = bool(needed)
+        self._pause_reason = reason
+        self._apply_needed()
+
+    def _apply_needed(self) -> None:
+        if self._job is not None:
+            return
+        if self.needed and self.state == "paused":
+            self.start()
+        elif not self.needed and self.state == "running" and self.recorder is None:
+            old_acq, old_rig = self.acquisition, self.rig
+            self.acquisition = self.rig = None
+            self.state = "paused"
+            reason = self._pause_reason
+
+            def done(_, exc):
+                if exc is not None:
+                    self.note("error", f"stopping the devices failed: {describe(exc)}")
+                else:
+                    self.note("info", f"{self.config.name}: devices stopped {reason}".rstrip())
+
+            self._run_job("stopping the devices", lambda: _close(old_acq, old_rig), done)
 
     def reconnect(self, name: str) -> None:
         """Reopen one device (or connect one that failed) in the background."""
@@ -301,6 +336,8 @@ class RigSession:
         for name, st in streams.items():
             if self.state == "starting":
                 health[name] = Health("off", "STARTING", "opening the device")
+            elif self.state == "paused":
+                health[name] = Health("off", "PAUSED", "stopped while the Acquire tab is not shown")
             elif self.state == "failed":
                 health[name] = Health("bad", "NOT RUNNING", "the rig did not start", self.error)
             else:
