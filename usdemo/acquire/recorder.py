@@ -39,12 +39,12 @@ WRITE_PERIOD_S = 0.02  # how often the writer drains the queues
 # are dropped (and counted) rather than letting the flush wait on a backlog while the
 # pose and force queues fill: on an overloaded machine video gives way first.
 MAX_ENCODE_BACKLOG_S = 0.5
-PREROLL_S = 2.0
+PREROLL_S = 2.0  # devices stream this long before t=0 so clock fits are past their warm-up at the start
 _INTEGER_CLOCK_UNITS = ("us", "ns", "seq")  # device clocks that count whole ticks (usdemo.acquire.clock)
 
 
 def _integer_clock(device_clock: str | None) -> bool:
-    return bool(device_clock) and str(device_clock).split("_")[0] in _INTEGER_CLOCK_UNITS  # devices stream this long before t=0 so clock fits are past their warm-up at the start
+    return bool(device_clock) and str(device_clock).split("_")[0] in _INTEGER_CLOCK_UNITS
 
 
 @dataclasses.dataclass
