@@ -215,15 +215,18 @@ def record_replay(path: Path, seconds: float, size, fps, *, writer: str = "paral
 
 
 def _run_with_preview(rec: Recorder, run) -> int:
-    """Run the recording in a thread while an offscreen VideoView shows the newest frame at
-    25 Hz from the GUI thread, as the Acquire tab does. Returns the frames drawn."""
+    """Run the recording in a thread while an offscreen VideoView shows the newest frame
+    from the GUI thread, paced as the Acquire tab paces it (25 Hz, down to 10 Hz when the
+    GUI thread is too busy or the video loses frames). Returns the frames drawn."""
     os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication
 
     try:
+        from usdemo.acquire.pacing import PreviewPacer
         from usdemo.gui.acquire.video_view import VideoView
     except ImportError:
+        from usdemo.gui.pacing import PreviewPacer
         from usdemo.gui.video_view import VideoView
 
     app = QApplication.instance() or QApplication([])
@@ -231,16 +234,26 @@ def _run_with_preview(rec: Recorder, run) -> int:
     view.resize(960, 540)
     view.show()
     worker = threading.Thread(target=run, name="bench-recording")
+    pacer = PreviewPacer()
+    paced = [0.0]
 
     def tick() -> None:
         latest = rec.acquisition.latest("video")
         if latest is not None:
             view.show_frame(*latest)
+        now = time.monotonic()
+        if rec.state == "recording" and now - paced[0] > 0.16:  # as the tab's status refresh
+            paced[0] = now
+            streams = rec.status().streams.values()
+            lost = sum(st.queue_drops for st in streams) + sum(st.dropped for st in streams if st.name == "video")
+            period = pacer.update(now, time.thread_time(), lost, max(1.0, 0.02 * rec.acquisition.infos["video"].nominal_rate_hz))
+            if period != timer.interval():
+                timer.setInterval(period)
         if not worker.is_alive():
             app.quit()
 
     timer = QTimer()
-    timer.setInterval(40)
+    timer.setInterval(pacer.period_ms)
     timer.timeout.connect(tick)
     worker.start()
     timer.start()
