@@ -21,6 +21,8 @@ process), ``thread`` (a thread of the GUI process, through h5py), ``chunks`` (ch
 directly and decompressed in parallel threads that release the GIL). ``--busy N`` runs N
 CPU-bound processes beside the benchmark (the issue's "one other CPU-bound process").
 ``--json FILE`` writes p50/p95 per scenario (held, back_to_back, label, jump) and size.
+With several decoders, ``--rounds`` (default 2) runs them in A B B A order and pools the
+steps, so a load that changes during the run weighs on each decoder alike.
 
     .venv/bin/python bench/annotate.py [--seconds-640 10] [--seconds-1080 5] [--dir DIR]
                                        [--decoder process,chunks] [--busy 1] [--json FILE]
@@ -169,6 +171,8 @@ def main() -> int:
                         help="process, thread or chunks; several separated by commas are run in turn")
     parser.add_argument("--busy", type=int, default=0, help="CPU-bound processes to run beside (default 0)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="rounds over every decoder and size, in A B B A order, pooled (default 2)")
     args = parser.parse_args()
     decoders = [d.strip() for d in args.decoder.split(",") if d.strip()]
     for d in decoders:
@@ -192,32 +196,50 @@ def main() -> int:
           f"{args.busy} CPU-bound process(es) beside")
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     try:
-        for decoder in decoders:
-            shutil.rmtree(study.labels_dir, ignore_errors=True)
-            tab = AnnotateTab(study, annotator="bench", decoder=decoder)
-            tab.resize(1600, 1000)
-            tab.show()
-            counter = PaintCounter()
-            tab.frame_view.viewport().installEventFilter(counter)
-            rng = np.random.default_rng(0)
-            try:
+        # Rounds in A B B A order, each decoder on each size in every round, pooled per
+        # decoder: a load that rises or falls during the run hits every decoder alike.
+        pooled: dict[tuple[str, str], dict] = {}
+        for r in range(args.rounds):
+            order = decoders if r % 2 == 0 else decoders[::-1]
+            for decoder in order:
                 for path in paths:
-                    results = bench_one(app, tab, counter, path, rng)
+                    shutil.rmtree(study.labels_dir, ignore_errors=True)
+                    tab = AnnotateTab(study, annotator="bench", decoder=decoder)
+                    tab.resize(1600, 1000)
+                    tab.show()
+                    counter = PaintCounter()
+                    tab.frame_view.viewport().installEventFilter(counter)
+                    try:
+                        results = bench_one(app, tab, counter, path, np.random.default_rng(r))
+                    finally:
+                        tab.shutdown()
+                        tab.deleteLater()
                     stats, capacity, ahead, behind = results.pop("_stats")
                     size = path.stem.split("_")[-1]
-                    print(f"\n{path.name}, decoder {decoder}  (cache {capacity} frames, {ahead} ahead / {behind} behind)")
-                    print(f"  {'':16s} {'wall ms (key -> painted)':34s}   {'GUI-thread CPU ms':30s}")
-                    run = {"decoder": decoder, "size": size, "scenarios": {}, "loadavg_after": list(os.getloadavg()),
-                           "cache": {"hits": stats.hits, "misses": stats.misses, "decoded": stats.decoded}}
+                    key = (decoder, size)
+                    entry = pooled.setdefault(key, {"rows": {}, "hits": 0, "misses": 0, "decoded": 0,
+                                                    "capacity": capacity, "ahead": ahead, "behind": behind})
                     for name, rows in results.items():
-                        wall, cpu = np.asarray(rows).T
-                        goal = "" if name == "random jump" else ("  ok" if np.percentile(wall, 95) <= GOAL_MS else "  over goal")
-                        print(f"  {name:16s} {figures(wall)}   {figures(cpu)}  n={len(rows)}{goal}")
-                        run["scenarios"][SCENARIO_KEYS[name]] = scenario_row(rows)
-                    print(f"  cache: {stats.hits} hits, {stats.misses} misses, {stats.decoded} decoded")
-                    report["runs"].append(run)
-            finally:
-                tab.shutdown()
+                        entry["rows"].setdefault(name, []).extend(rows)
+                    entry["hits"] += stats.hits
+                    entry["misses"] += stats.misses
+                    entry["decoded"] += stats.decoded
+                    print(f"  round {r + 1}/{args.rounds}: {path.name}, decoder {decoder} done "
+                          f"(load average {os.getloadavg()[0]:.2f})", flush=True)
+        for (decoder, size), entry in pooled.items():
+            print(f"\n{size}, decoder {decoder}  (cache {entry['capacity']} frames, {entry['ahead']} ahead / "
+                  f"{entry['behind']} behind; {args.rounds} round(s) pooled)")
+            print(f"  {'':16s} {'wall ms (key -> painted)':34s}   {'GUI-thread CPU ms':30s}")
+            run = {"decoder": decoder, "size": size, "rounds": args.rounds, "scenarios": {},
+                   "cache": {k: entry[k] for k in ("hits", "misses", "decoded")}}
+            for name, rows in entry["rows"].items():
+                wall, cpu = np.asarray(rows).T
+                goal = "" if name == "random jump" else ("  ok" if np.percentile(wall, 95) <= GOAL_MS else "  over goal")
+                print(f"  {name:16s} {figures(wall)}   {figures(cpu)}  n={len(rows)}{goal}")
+                run["scenarios"][SCENARIO_KEYS[name]] = scenario_row(rows)
+            print(f"  cache: {entry['hits']} hits, {entry['misses']} misses, {entry['decoded']} decoded")
+            report["runs"].append(run)
+        report["loadavg_after"] = list(os.getloadavg())
         print(f"\nload average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())} (other programs on these cores inflate the wall times, not the CPU times)")
     finally:
         for p in busy:
