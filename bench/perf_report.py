@@ -17,6 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,17 +88,22 @@ def timestamps_section(report: dict) -> list[str]:
     for name in ("imu", "ft"):
         st = run["streams"][name]
         met = st["retimed_err_p99_ms"] <= TARGET_P99_MS
-        out.append(f"- {name}: p99 {st['err_p99_ms']:.3f} ms live, {st['retimed_err_p99_ms']:.3f} ms re-timed: "
-                   f"the goal p99 <= {TARGET_P99_MS} ms is {'met' if met else 'missed'} after re-timing; "
-                   f"p50 {st['retimed_err_p50_ms']:.3f} ms is the constant smallest delay no clock fit can see.")
+        spread = st["retimed_err_p99_ms"] - st["retimed_err_p50_ms"]
+        line = (f"- {name}: p99 {st['err_p99_ms']:.3f} ms live, {st['retimed_err_p99_ms']:.3f} ms re-timed: "
+                f"the goal p99 <= {TARGET_P99_MS} ms is {'met' if met else 'missed'} after re-timing")
+        if spread < 0.25 * st["retimed_err_p50_ms"]:
+            line += (f"; what remains is nearly constant (p99 - p50 = {spread:.3f} ms): the smallest transport "
+                     "delay, which no clock fit can see (clock.md, the constant-latency caveat)")
+        out.append(line + ".")
     return out
 
 
 def annotate_section(report: dict) -> list[str]:
     out = ["### Annotation steps (`bench/annotate.py --json`)", "",
            f"Key press to frame painted, offscreen Qt, {report['busy']} CPU-bound process(es) running beside; "
-           "decoders compared in the same run: `process` (a helper process decoding through h5py), "
-           "`chunks` (chunks read directly, decompressed in parallel threads).", "",
+           "decoders compared in the same run, in rounds of A B B A order with the steps pooled: `process` "
+           "(a helper process decoding through h5py), `chunks` (chunks read directly, decompressed in parallel "
+           "threads, painted as Qt RGB32).", "",
            _run_line(report) + ".", "",
            "| size | decoder | held 30/s p50 / p95 | back to back p50 / p95 | label p50 / p95 | random jump p50 / p95 | goal p95 |",
            "|---|---|---|---|---|---|---:|"]
@@ -119,8 +125,10 @@ def annotate_section(report: dict) -> list[str]:
             if old is not None:
                 a, b = new["scenarios"][key]["wall_ms"], old["scenarios"][key]["wall_ms"]
                 u = stats.mannwhitneyu(a, b, alternative="two-sided")
-                line += (f", against {old['scenarios'][key]['p95_ms']:.1f} ms with `process`; step times "
-                         f"{'differ' if u.pvalue < 0.05 else 'do not differ significantly'} "
+                faster = "shorter" if np.median(a) < np.median(b) else "longer"
+                verdict = (f"`chunks` steps are {faster} (median {np.median(a):.1f} against {np.median(b):.1f} ms)"
+                           if u.pvalue < 0.05 else "the step times do not differ significantly")
+                line += (f", against {old['scenarios'][key]['p95_ms']:.1f} ms with `process`; {verdict} "
                          f"(Mann-Whitney U, n = {len(a)} and {len(b)}, p = {u.pvalue:.2g})")
             out.append(line + ".")
     return out
