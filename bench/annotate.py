@@ -16,16 +16,18 @@ Scenarios:
 
 Each line gives the wall time (what a person waits) and the GUI thread's CPU time, which
 other programs sharing the cores cannot inflate. ``--decoder`` names who decodes, or
-several separated by commas to compare them in the same run: ``process`` (the helper
-process), ``thread`` (a thread of the GUI process, through h5py), ``chunks`` (chunks read
-directly and decompressed in parallel threads that release the GIL). ``--busy N`` runs N
+several separated by commas to compare them in the same run: ``process`` (the default:
+a helper process reading chunks directly and decompressing a batch in parallel threads,
+into slots of Qt's RGB32 layout), ``h5py-process`` (the earlier design: the helper process
+reading through h5py, one RGB frame at a time), ``thread`` (a thread of the GUI process,
+through h5py), ``chunks`` (the chunk decoding threads in the GUI process itself). ``--busy N`` runs N
 CPU-bound processes beside the benchmark (the issue's "one other CPU-bound process").
 ``--json FILE`` writes p50/p95 per scenario (held, back_to_back, label, jump) and size.
 With several decoders, ``--rounds`` (default 2) runs them in A B B A order and pools the
 steps, so a load that changes during the run weighs on each decoder alike.
 
     .venv/bin/python bench/annotate.py [--seconds-640 10] [--seconds-1080 5] [--dir DIR]
-                                       [--decoder process,chunks] [--busy 1] [--json FILE]
+                                       [--decoder h5py-process,process] [--busy 1] [--json FILE]
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from PySide6.QtGui import QKeyEvent  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from usdemo.gui.annotate_tab import AnnotateTab  # noqa: E402
+from usdemo.gui.annotate_frames import DECODERS  # noqa: E402
 from usdemo.sim.record import SimulateConfig, simulate_recording  # noqa: E402
 from usdemo.study import Study  # noqa: E402
 
@@ -168,7 +171,7 @@ def main() -> int:
     parser.add_argument("--seconds-1080", type=float, default=5.0)
     parser.add_argument("--dir", help="keep the recordings here (default: a temporary folder)")
     parser.add_argument("--decoder", default="process",
-                        help="process, thread or chunks; several separated by commas are run in turn")
+                        help="process, h5py-process, thread or chunks; several separated by commas are run in turn")
     parser.add_argument("--busy", type=int, default=0, help="CPU-bound processes to run beside (default 0)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     parser.add_argument("--rounds", type=int, default=2,
@@ -176,8 +179,8 @@ def main() -> int:
     args = parser.parse_args()
     decoders = [d.strip() for d in args.decoder.split(",") if d.strip()]
     for d in decoders:
-        if d not in ("process", "thread", "chunks"):
-            parser.error(f"--decoder: {d!r} is not one of process, thread, chunks")
+        if d not in DECODERS:
+            parser.error(f"--decoder: {d!r} is not one of {', '.join(DECODERS)}")
     work = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="usdemo-bench-annotate-"))
     os.environ.setdefault("USDEMO_CONFIG_DIR", str(work / "config"))
     study = Study.open(work / "study")

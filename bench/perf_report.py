@@ -101,9 +101,10 @@ def timestamps_section(report: dict) -> list[str]:
 def annotate_section(report: dict) -> list[str]:
     out = ["### Annotation steps (`bench/annotate.py --json`)", "",
            f"Key press to frame painted, offscreen Qt, {report['busy']} CPU-bound process(es) running beside; "
-           "decoders compared in the same run, in rounds of A B B A order with the steps pooled: `process` "
-           "(a helper process decoding through h5py), `chunks` (chunks read directly, decompressed in parallel "
-           "threads, painted as Qt RGB32).", "",
+           "decoders compared in the same run, in rounds of A B B A order with the steps pooled: `h5py-process` "
+           "(the earlier design: a helper process decoding through h5py, one RGB frame at a time), `process` "
+           "(the helper process reading chunks directly and decompressing a batch in parallel threads, into "
+           "Qt's RGB32 layout) and, where run, `chunks` (those threads in the GUI process itself).", "",
            _run_line(report) + ".", "",
            "| size | decoder | held 30/s p50 / p95 | back to back p50 / p95 | label p50 / p95 | random jump p50 / p95 | goal p95 |",
            "|---|---|---|---|---|---|---:|"]
@@ -114,21 +115,21 @@ def annotate_section(report: dict) -> list[str]:
     out.append("")
     by = {(r["size"], r["decoder"]): r for r in report["runs"]}
     for size in ANNOTATE_GOAL_MS:
-        new = by.get((size, "chunks"))
+        new = by.get((size, "process"))
         if new is None:
             continue
         goal = ANNOTATE_GOAL_MS[size]
         for key, title in (("held", "arrow held"), ("jump", "random jumps")):
             p95 = new["scenarios"][key]["p95_ms"]
-            line = f"- {size}, {title}: p95 {p95:.1f} ms with `chunks` ({'within' if p95 <= goal else 'over'} the {goal:g} ms goal)"
-            old = by.get((size, "process"))
+            line = f"- {size}, {title}: p95 {p95:.1f} ms with `process` ({'within' if p95 <= goal else 'over'} the {goal:g} ms goal)"
+            old = by.get((size, "h5py-process"))
             if old is not None:
                 a, b = new["scenarios"][key]["wall_ms"], old["scenarios"][key]["wall_ms"]
                 u = stats.mannwhitneyu(a, b, alternative="two-sided")
                 faster = "shorter" if np.median(a) < np.median(b) else "longer"
-                verdict = (f"`chunks` steps are {faster} (median {np.median(a):.1f} against {np.median(b):.1f} ms)"
+                verdict = (f"`process` steps are {faster} (median {np.median(a):.1f} against {np.median(b):.1f} ms)"
                            if u.pvalue < 0.05 else "the step times do not differ significantly")
-                line += (f", against {old['scenarios'][key]['p95_ms']:.1f} ms with `process`; {verdict} "
+                line += (f", against {old['scenarios'][key]['p95_ms']:.1f} ms with `h5py-process`; {verdict} "
                          f"(Mann-Whitney U, n = {len(a)} and {len(b)}, p = {u.pvalue:.2g})")
             out.append(line + ".")
     return out

@@ -33,13 +33,13 @@ def test_chunk_decoder_prefetches_ahead_in_the_direction_of_travel(numbered):
     try:
         assert cache.decoder == "chunks"
         cache.request(40, direction=1)
-        assert cache.wait_for(40 + cache.ahead) and cache.wait_for(40 - cache.behind)
+        assert cache.wait_for(40 + cache.ahead, timeout=30) and cache.wait_for(40 - cache.behind, timeout=30)
         assert all(cache.has(i) for i in range(40 - cache.behind, 40 + cache.ahead + 1))
         for i in (40, 45, 40 + cache.ahead):
             frame = cache.get(i)
             assert np.array_equal(frame, frame_pattern(i)) and not frame.flags.writeable
         cache.request(60, direction=-1)  # turning round: ahead now means lower indices
-        assert cache.wait_for(60 - cache.ahead)
+        assert cache.wait_for(60 - cache.ahead, timeout=30)
         assert sum(cache.has(i) for i in range(N_FRAMES)) <= cache.capacity
     finally:
         cache.close()
@@ -50,16 +50,34 @@ def test_chunk_decoder_keeps_the_frame_on_screen_and_reads_windows(numbered):
     cache = FrameCache(Recording.open(numbered), budget_bytes=10 * 24 * 32 * 3, decoder="chunks", on_window=windows.append)
     try:
         cache.request(0)
-        assert cache.wait_for(0)
+        assert cache.wait_for(0, timeout=30)
         shown = cache.get(0)
         for start in (30, 60, 80):
             cache.request(start)
-            assert cache.wait_for(start)
+            assert cache.wait_for(start, timeout=30)
         assert cache.has(0) and np.array_equal(shown, frame_pattern(0))
         cache.request_window(1.0, 2.0)
         cache.request(81)
-        assert cache.wait_for(81)
+        assert cache.wait_for(81, timeout=30)
     finally:
         cache.close()
     assert windows and 0.99 <= windows[0].streams["ft"][0][0] <= 1.0
     assert np.array_equal(shown, frame_pattern(0))  # still valid after the cache is gone
+
+
+@pytest.mark.parametrize("decoder", ["process", "h5py-process"])
+def test_helper_process_decodes_batches_into_shared_slots(numbered, decoder):
+    cache = FrameCache(Recording.open(numbered), budget_bytes=40 * 24 * 32 * 4, decoder=decoder)
+    try:
+        assert cache.wait_for_process(timeout=60), "the decoder process did not start"
+        cache.request(10)
+        assert cache.wait_for(10 + cache.ahead, timeout=30) and cache.wait_for(10 - cache.behind, timeout=30)
+        assert cache.stats.decoded_in_process > 0
+        for i in (10, 11, 10 + cache.ahead):
+            assert np.array_equal(cache.get(i), frame_pattern(i))  # RGB, whatever the slots hold
+        shown = cache.get_for_display(12)
+        assert shown.shape == SHAPE + ((4,) if decoder == "process" else (3,))
+        if decoder == "process":  # B, G, R, 255: Qt's RGB32
+            assert np.array_equal(shown[..., :3], frame_pattern(12)[..., ::-1]) and (shown[..., 3] == 255).all()
+    finally:
+        cache.close()

@@ -7,6 +7,13 @@ with the prefetch thread at work. A process has a GIL of its own. It opens the r
 itself, decodes the frames it is asked for straight into a slot of a shared block, and
 reads the plots' windows; the caller waits for the answer on a queue (releasing the GIL).
 
+The process reads each frame's chunk directly and has a few threads decompress a batch at
+once (:class:`usdemo.recording.chunks.FrameDecoder`; lz4 releases the GIL there), each
+straight into its slot. Slots of 4 channels hold B, G, R, 255 bytes, Qt's RGB32 layout,
+which the view paints without converting; the conversion runs in the decoding threads.
+``h5py=True`` keeps the earlier design (h5py's own read, one frame at a time) for
+comparison.
+
 The pool of slots works without a process too (plain memory), which the frame cache
 uses while the process starts, or if it cannot start.
 """
@@ -40,16 +47,19 @@ class SharedFrames(np.ndarray):
         self._shm = getattr(obj, "_shm", None)
 
 
-def make_pool(n_slots: int, frame_shape: tuple[int, int], shared: bool) -> tuple[np.ndarray, shared_memory.SharedMemory | None]:
-    """(n_slots, H, W, 3) uint8 slots, in shared memory when ``shared`` and it has room."""
+def make_pool(n_slots: int, frame_shape: tuple[int, int], shared: bool,
+              channels: int = 3) -> tuple[np.ndarray, shared_memory.SharedMemory | None]:
+    """(n_slots, H, W, channels) uint8 slots, in shared memory when ``shared`` and it has room.
+
+    3 channels: RGB; 4: B, G, R, 255 (Qt's RGB32)."""
     h, w = frame_shape
-    size = n_slots * h * w * 3
+    size = n_slots * h * w * channels
     if shared and _shm_room() >= size:
         shm = shared_memory.SharedMemory(create=True, size=max(size, 1))
-        pool = np.ndarray((n_slots, h, w, 3), dtype=np.uint8, buffer=shm.buf).view(SharedFrames)
+        pool = np.ndarray((n_slots, h, w, channels), dtype=np.uint8, buffer=shm.buf).view(SharedFrames)
         pool._shm = shm
         return pool, shm
-    return np.empty((n_slots, h, w, 3), dtype=np.uint8), None
+    return np.empty((n_slots, h, w, channels), dtype=np.uint8), None
 
 
 def _shm_room() -> int:
@@ -64,10 +74,15 @@ def _shm_room() -> int:
 
 
 def read_frame_into(recording, index: int, pool: np.ndarray, slot: int) -> None:
-    """Decode frame ``index`` straight into ``pool[slot]`` (no intermediate copy)."""
+    """Decode frame ``index`` into ``pool[slot]`` through h5py (RGB slots: no intermediate copy)."""
     n = recording.n_frames
     if not 0 <= index < n:
         raise IndexError(f"frame {index} out of range: {recording.path} has {n} frames")
+    if pool.shape[-1] == 4:
+        import cv2
+
+        cv2.cvtColor(recording.stream("video").data[index], cv2.COLOR_RGB2BGRA, dst=pool[slot])
+        return
     recording.stream("video").data.read_direct(pool, np.s_[index:index + 1], np.s_[slot:slot + 1])
 
 
@@ -96,7 +111,7 @@ class DecoderProcess:
     stdin and stdout; a reader thread waits on stdout (releasing the GIL).
     """
 
-    def __init__(self, path: str, shm: shared_memory.SharedMemory, pool_shape: tuple[int, ...]):
+    def __init__(self, path: str, shm: shared_memory.SharedMemory, pool_shape: tuple[int, ...], h5py: bool = False):
         env = dict(os.environ)
         package_root = str(Path(usdemo.__file__).resolve().parents[1])
         env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
@@ -106,7 +121,7 @@ class DecoderProcess:
         self._replies: queue.Queue = queue.Queue()
         self.ready = False
         self.failed: str | None = None
-        _write(self._child.stdin, (str(path), shm.name, tuple(pool_shape)))
+        _write(self._child.stdin, (str(path), shm.name, tuple(pool_shape), bool(h5py)))
         self._reader = threading.Thread(target=self._read_replies, name="usdemo-decoder-replies", daemon=True)
         self._reader.start()
 
@@ -148,6 +163,12 @@ class DecoderProcess:
         if error is not None:
             raise UsdemoError(error)
 
+    def decode_many(self, pairs: list[tuple[int, int]]) -> list[str | None]:
+        """Decode frames into slots, ``(index, slot)`` pairs, in parallel in the process;
+        per pair None or why that frame cannot be read."""
+        _, errors = self._call(("frames", [(int(i), int(s)) for i, s in pairs]))
+        return errors
+
     def read_window(self, t0: float, t1: float):
         _, window, errors = self._call(("window", float(t0), float(t1)))
         return window, errors
@@ -184,7 +205,9 @@ def _serve(requests, replies) -> None:
     from usdemo.gui.annotate_frames import WindowReader
     from usdemo.recording import Recording
 
-    path, shm_name, pool_shape = _read(requests)
+    from usdemo.recording.chunks import FrameDecoder
+
+    path, shm_name, pool_shape, use_h5py = _read(requests)
     try:
         rec = Recording.open(path)
         shm = _attach(shm_name)
@@ -193,20 +216,42 @@ def _serve(requests, replies) -> None:
         return
     pool = np.ndarray(pool_shape, dtype=np.uint8, buffer=shm.buf)
     reader = WindowReader(rec)
+    decoder = None if use_h5py else FrameDecoder(rec)
     _write(replies, ("ready", None))
     try:
         while (message := _read(requests)) is not None and message[0] != "stop":
             if message[0] == "frame":
                 _, index, slot = message
                 try:
-                    read_frame_into(rec, index, pool, slot)
+                    if decoder is None:
+                        read_frame_into(rec, index, pool, slot)
+                    else:
+                        error = decoder.decode_into([(index, slot)], pool)[0]
+                        if error is not None:
+                            raise ValueError(error)
                     _write(replies, ("frame", None))
                 except (UsdemoError, OSError, ValueError, IndexError) as exc:
                     _write(replies, ("frame", f"frame {index} cannot be read ({exc})"))
+            elif message[0] == "frames":
+                pairs = message[1]
+                if decoder is None:
+                    errors = []
+                    for index, slot in pairs:
+                        try:
+                            read_frame_into(rec, index, pool, slot)
+                            errors.append(None)
+                        except (UsdemoError, OSError, ValueError, IndexError) as exc:
+                            errors.append(f"frame {index} cannot be read ({exc})")
+                else:
+                    errors = [None if e is None else f"frame {i} cannot be read ({e})"
+                              for (i, _), e in zip(pairs, decoder.decode_into(pairs, pool))]
+                _write(replies, ("frames", errors))
             elif message[0] == "window":
                 window, errors = reader.read(message[1], message[2])
                 _write(replies, ("window", window, errors))
     finally:
+        if decoder is not None:
+            decoder.close()
         del pool
         shm.close()
         rec.close()

@@ -31,9 +31,10 @@ from scipy.spatial.transform import Rotation
 
 from usdemo.errors import UsdemoError
 from usdemo.gui.annotate_decoder import DecoderProcess, make_pool, read_frame_into
-from usdemo.recording.chunks import FrameDecoder
+from usdemo.recording.chunks import FrameDecoder, default_threads
 
 DEFAULT_BUDGET_BYTES = 256 * 1024 * 1024
+DECODERS = ("process", "h5py-process", "thread", "chunks")
 MAX_AHEAD, MAX_BEHIND = 64, 16
 # A window of samples is thinned to about this many per stream (a zoomed-out view of
 # an hour of 1 kHz force would otherwise read 86 MB to draw a thousand pixels).
@@ -112,18 +113,21 @@ class FrameCache:
     ``on_frame(index)`` is called (in the worker) when the frame the cursor is on
     enters the cache, ``on_window(window)`` when a window asked for with
     :meth:`request_window` is read, ``on_error(message)`` for what cannot be read.
-    ``decoder`` is ``"process"`` (a helper process, the worker thread meanwhile),
-    ``"thread"`` (the worker thread only) or ``"chunks"`` (raw chunks decompressed by
-    several threads in parallel). The cache owns the recording and closes it.
+    ``decoder`` is ``"process"`` (a helper process reading raw chunks and decoding a
+    batch at a time in parallel threads, into slots of Qt's RGB32 layout; the worker
+    thread meanwhile), ``"h5py-process"`` (the helper process reading through h5py, one
+    RGB frame at a time: the earlier design, kept for comparison), ``"thread"`` (the
+    worker thread only, through h5py) or ``"chunks"`` (raw chunks decoded by threads of
+    this process, no helper). The cache owns the recording and closes it.
     """
 
     def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "process"):
-        if decoder not in ("process", "thread", "chunks"):
-            raise ValueError(f"decoder must be 'process', 'thread' or 'chunks', not {decoder!r}")
+        if decoder not in DECODERS:
+            raise ValueError(f"decoder must be one of {', '.join(DECODERS)}, not {decoder!r}")
         self._rec = recording
         self.n_frames = int(recording.n_frames)
         h, w = recording.frame_shape
-        self.frame_bytes = int(h) * int(w) * 3
+        self.frame_bytes = int(h) * int(w) * (4 if decoder in ("process", "chunks") else 3)  # B,G,R,255 or RGB
         self.capacity = min(max(8, int(budget_bytes) // max(self.frame_bytes, 1)), max(self.n_frames, 1))
         # Leave room in the cache for frames the user stepped over recently.
         self.ahead = max(1, min(MAX_AHEAD, self.capacity * 2 // 3))
@@ -136,11 +140,15 @@ class FrameCache:
             self._chunks = FrameDecoder(recording, bgrx=True)
             self._pool, self._shm = [None] * self.capacity, None  # slots hold the decoders' own buffers
         else:
-            self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder == "process")
+            channels = 4 if decoder == "process" else 3  # B,G,R,255: painted without a conversion
+            self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder.endswith("process"), channels=channels)
+        # a batch is as many frames as threads: a jump waits for at most one batch before its frame
+        self._batch = default_threads() if decoder in ("process", "chunks") else 1
         self._process = None
         if self._shm is not None:
             try:
-                self._process = DecoderProcess(str(recording.path), self._shm, self._pool.shape)
+                self._process = DecoderProcess(str(recording.path), self._shm, self._pool.shape,
+                                               h5py=decoder == "h5py-process")
             except OSError:
                 self._process = None  # no process: the worker thread decodes, as before it starts
         self._windows = WindowReader(recording)
@@ -278,15 +286,17 @@ class FrameCache:
                 todo = todo[1:]
             if window is not None:
                 self._read_window(*window)
-            batch = 1 if self._chunks is None else 2 * self._chunks.threads
+            batch = self._batch
             for k in range(0, len(todo), batch):
                 with self._cond:
                     if self._stopping or self._generation != generation or self._window is not None:
                         break
-                if self._chunks is None:
-                    self._decode(todo[k])
-                else:
+                if self._chunks is not None:
                     self._decode_chunks(todo[k:k + batch])
+                elif batch > 1 and self._process is not None and self._process.ready:
+                    self._decode_in_process(todo[k:k + batch])
+                else:
+                    self._decode(todo[k])
             else:
                 with self._cond:
                     if self._generation == generation:
@@ -308,6 +318,40 @@ class FrameCache:
             if victim not in self._protected and victim != self._pinned:
                 return self._slot_of.pop(victim)
         raise RuntimeError("frame cache: every slot is protected")  # capacity > plan + 1 by construction
+
+    def _decode_in_process(self, indices: list[int]) -> None:
+        """Have the helper process decode several frames at once, in its threads."""
+        with self._cond:
+            indices = [i for i in indices if i not in self._slot_of]
+            slots = []
+            for _ in indices:
+                try:
+                    slots.append(self._take_slot())
+                except RuntimeError:
+                    break
+            indices = indices[:len(slots)]
+        try:
+            errors = self._process.decode_many(list(zip(indices, slots)))
+        except ChildProcessError as exc:
+            with self._cond:
+                self._free.extend(slots)
+            self._report(f"{exc}; decoding in this process from now on (slower steps)")
+            return
+        for index, slot, error in zip(indices, slots, errors):
+            with self._cond:
+                if error is not None:
+                    self._free.append(slot)
+                    self._failed.add(index)
+                else:
+                    self._slot_of[index] = slot
+                    self.stats.decoded += 1
+                    self.stats.decoded_in_process += 1
+                self._cond.notify_all()
+                wanted = index == self._target[0]
+            if error is not None:
+                self._report(error)
+            elif wanted and self.on_frame is not None:
+                self.on_frame(index)
 
     def _decode_chunks(self, indices: list[int]) -> None:
         """Decode several frames at once in the chunk decoder's threads."""

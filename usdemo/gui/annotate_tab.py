@@ -49,7 +49,7 @@ class AnnotateTab(QWidget):
     frame_shown = Signal(int)  # a frame was put on screen
     status = Signal(str)  # a one-line message for the window's status bar
 
-    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "chunks"):
+    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "process"):
         super().__init__(parent)
         self.study = study
         self.store = LabelStore.for_study(study.root)

@@ -224,6 +224,37 @@ class FrameDecoder:
         frame.flags.writeable = False
         return frame
 
+    def _one_into(self, index: int, out: np.ndarray) -> None:
+        frame = None
+        if self.codec is not None:
+            try:
+                frame = read_chunk(self._ds, index, self.codec)
+            except ValueError:
+                raise
+            except (OSError, KeyError, RuntimeError):
+                pass
+        if frame is None:
+            frame = self._ds[index]
+        if out.shape[-1] == 4:
+            import cv2
+
+            cv2.cvtColor(frame, cv2.COLOR_RGB2BGRA, dst=out)  # Qt's RGB32 bytes, written in place
+        else:
+            np.copyto(out, frame)
+
+    def decode_into(self, pairs, pool: np.ndarray) -> list[str | None]:
+        """Decode ``(index, slot)`` pairs in parallel straight into ``pool[slot]`` (RGB, or
+        B,G,R,255 when the pool has 4 channels); per pair None or the error's text."""
+        futures = [self._pool.submit(self._one_into, int(i), pool[int(s)]) for i, s in pairs]
+        errors: list[str | None] = []
+        for fut in futures:
+            try:
+                fut.result()
+                errors.append(None)
+            except Exception as exc:
+                errors.append(str(exc) or type(exc).__name__)
+        return errors
+
     def decode(self, indices) -> list[tuple[int, np.ndarray | BaseException]]:
         """Decode ``indices`` in parallel; (index, frame or the exception) in the order given."""
         futures = [(int(i), self._pool.submit(self._one, int(i))) for i in indices]
