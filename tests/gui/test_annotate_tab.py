@@ -280,7 +280,8 @@ def test_the_decoder_process_serves_the_tab(qtbot, make_annotate):
     from usdemo.recording import Recording
 
     with Recording.open(tab.recording_path) as rec:
-        assert np.array_equal(tab.image.image, rec.frame(20))
+        shown = tab.image.image  # B, G, R, 255 from the decoder process: Qt's RGB32
+        assert np.array_equal(shown[..., 2::-1], rec.frame(20)) and (shown[..., 3] == 255).all()
 
 
 def test_a_held_run_is_saved_when_the_tab_is_hidden(qtbot, make_annotate):
