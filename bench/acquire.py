@@ -36,7 +36,8 @@ import numpy as np
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, simulated_config
+from usdemo.jobs import run_to_end
+from usdemo.rig import build_rig, simulated_config
 from usdemo.recording import Recording
 
 CLOCK_FAULTS = {"clock_offset_s": 1.0, "drift_ppm": 100.0, "delay_min_ms": 0.1, "delay_max_ms": 8.0}
@@ -99,8 +100,8 @@ def record(path: Path, seconds: float, **cfg_kwargs):
         wall0 = time.monotonic()
         proc0 = time.process_time()
         statuses = []
-        for st in rec.run(duration_s=seconds, status_interval_s=1.0):
-            statuses.append(st)
+        for event in rec.run(duration_s=seconds, status_interval_s=1.0):
+            statuses.append(event.detail)
             t = rec._writer_thread
             if t is not None and t.native_id and t.is_alive():
                 try:
@@ -196,8 +197,8 @@ def record_replay(path: Path, seconds: float, size, fps, *, writer: str = "paral
             watcher = threading.Thread(target=watch, name="bench-watch", daemon=True)
             watcher.start()
             wall0 = time.monotonic()
-            statuses = list(rec.run(duration_s=seconds, status_interval_s=1.0))
-            out["final"], out["wall"] = statuses[-1], time.monotonic() - wall0
+            out["final"] = run_to_end(rec.run(duration_s=seconds, status_interval_s=1.0))
+            out["wall"] = time.monotonic() - wall0
             done.set()
             watcher.join()
 

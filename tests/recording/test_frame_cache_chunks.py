@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdemo.gui.annotate_frames import FrameCache
+from usdemo.recording.frame_cache import FrameCache
 from usdemo.recording import Recording, RecordingWriter
 
 SHAPE = (24, 32)

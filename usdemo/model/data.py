@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from usdemo.errors import ConfigError, RecordingError
+from usdemo.quaternion import canonical as canonical_quaternions
 
 LABEL_SOURCES = ("auto", "merged", "sim")
 
@@ -74,13 +75,6 @@ class LabelledFrames:
         for arr in (self.source, self.frame, self.label):
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()[:16]
-
-
-def canonical_quaternions(q: np.ndarray) -> np.ndarray:
-    """q and -q are one rotation: pick the sign with w >= 0."""
-    q = np.array(q, dtype=np.float32, copy=True)
-    q[q[:, 0] < 0] *= -1.0
-    return q
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,6 +183,10 @@ def frame_labels(rec, path: Path, source: str, study: Path | None = None) -> tup
 
 def samples_of_recording(rec, path: Path, labels: str = "auto", study: Path | None = None) -> tuple[SourceInfo, dict]:
     """The labelled, sensor-valid frames of one open recording."""
+    absent = [what for what, name in (("probe pose (imu)", "imu"), ("contact force (ft)", "ft")) if name not in rec.streams]
+    if absent:
+        raise RecordingError(f"{path.name} has no {' and no '.join(absent)} stream (a video-only recording, e.g. an "
+                             "imported DICOM cine): the quality model needs image, pose and force; leave it out of DATA")
     values, label_source = frame_labels(rec, path, labels, study)
     if len(values) < rec.n_frames:
         raise RecordingError(f"{path.name}: labels cover {len(values)} frames, the video has {rec.n_frames}; merge the labels again")
