@@ -42,7 +42,7 @@ def test_training_refuses_a_recording_without_pose_and_force(video_only):
 
 
 def test_annotate_tab_opens_a_video_only_recording(qtbot, video_only, tmp_path):
-    from usdemo.gui.annotate_tab import AnnotateTab
+    from usdemo.gui.annotate.tab import AnnotateTab
     from usdemo.study import Study
 
     study = Study.open(tmp_path / "study")

@@ -20,7 +20,7 @@ from usdemo.gui.annotate.player import SPEEDS
 from usdemo.gui.annotate.plots import SignalPlots
 from usdemo.gui.annotate.review import ReviewPanel
 from usdemo.gui.annotate.timeline import LabelTimeline
-from usdemo.gui.frame_image import FrameImageItem
+from usdemo.gui.annotate.frame_image import FrameImageItem
 
 
 def setup_ui(tab) -> None:

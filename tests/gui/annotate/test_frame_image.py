@@ -5,7 +5,7 @@ import pyqtgraph as pg
 from PySide6.QtCore import QRectF
 from PySide6.QtGui import QImage, QPainter
 
-from usdemo.gui.frame_image import FrameImageItem
+from usdemo.gui.annotate.frame_image import FrameImageItem
 
 
 def _painted(item, w, h) -> np.ndarray:
