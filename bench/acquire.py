@@ -295,9 +295,9 @@ def replay_row(path: Path, result: dict, *, size, fps, seconds, writer, sensors,
         if name.startswith("_"):
             continue
         st = final.streams[name]
-        produced = row["produced"]
-        if name == "video":  # frames the full queue refused at the end lie past the last recorded sequence number
-            produced = max(produced, row["recorded"] + st.queue_drops)
+        # what the recorder lost never reached the file: produced is at least recorded + lost here
+        # (a sequence range alone undercounts when the device restarts its numbering)
+        produced = max(row["produced"], row["recorded"] + st.queue_drops)
         entry = {"recorded": row["recorded"], "produced": produced,
                  "recorded_fraction": row["recorded"] / produced if produced else float("nan"),
                  "queue_drops": st.queue_drops, "dropped_upstream": st.dropped,

@@ -37,12 +37,19 @@ def _pct(x: float) -> str:
     return f"{x * 100:.2f} %"
 
 
+def _fraction(st: dict) -> tuple[int, float]:
+    """(produced, recorded share), produced being at least recorded + the recorder's own drops."""
+    produced = max(st["produced"], st["recorded"] + st["queue_drops"])
+    return produced, (st["recorded"] / produced if produced else float("nan"))
+
+
 def acquire_section(reports: list[dict]) -> list[str]:
     out = ["### Recording 1920x1080 from a replay card (`bench/acquire.py --replay`)", ""]
     out.append("Each probe recorded with both writer designs in turn, in the same run: `serial` compresses "
                "each frame inside h5py's write (holding the GIL), `parallel` in worker threads with direct "
-               "chunk writes. MB/s is what the file grew per second; the disk's raw speed was measured in "
-               "the same run.")
+               "chunk writes. A stream's share recorded is recorded / produced, produced being at least "
+               "recorded + what the recorder dropped (counted); MB/s is what the file grew per second; the disk's "
+               "raw speed was measured in the same run.")
     for report in reports:
         out += ["", _run_line(report) + f"; raw disk {report['disk_mb_per_s']:.0f} MB/s.", ""]
         out.append("| probe | writer | IMU + F/T | preview | video recorded | video queue drops | IMU | F/T "
@@ -50,11 +57,12 @@ def acquire_section(reports: list[dict]) -> list[str]:
         out.append("|---|---|---|---|---|---:|---|---|---|---:|---:|")
         for r in report["runs"]:
             v = r["streams"]["video"]
-            imu = _pct(r["streams"]["imu"]["recorded_fraction"]) if "imu" in r["streams"] else "-"
-            ft = _pct(r["streams"]["ft"]["recorded_fraction"]) if "ft" in r["streams"] else "-"
+            v_produced, v_share = _fraction(v)
+            imu = f"{_pct(_fraction(r['streams']['imu'])[1])} ({r['streams']['imu']['queue_drops']} dropped)" if "imu" in r["streams"] else "-"
+            ft = f"{_pct(_fraction(r['streams']['ft'])[1])} ({r['streams']['ft']['queue_drops']} dropped)" if "ft" in r["streams"] else "-"
             out.append(f"| {r['probe']} | {r['writer']} | {'on' if r.get('sensors') else 'off'} "
-                       f"| {'on' if r.get('preview') else 'off'} | {v['recorded']} / {v['produced']} "
-                       f"({_pct(v['recorded_fraction'])}) | {v['queue_drops']} | {imu} | {ft} "
+                       f"| {'on' if r.get('preview') else 'off'} | {v['recorded']} / {v_produced} "
+                       f"({_pct(v_share)}) | {v['queue_drops']} | {imu} | {ft} "
                        f"| {r['file_mb_per_s']:.0f} ({r['disk_fraction'] * 100:.0f} %) "
                        f"| {r['writer_cpu_share'] * 100:.0f} % of a core | {r['loadavg_after'][0]:.1f} |")
         out.append("")
@@ -63,8 +71,8 @@ def acquire_section(reports: list[dict]) -> list[str]:
             if writer != "parallel" or (probe, "serial") not in by:
                 continue
             s = by[(probe, "serial")]
-            fp, fs = r["streams"]["video"]["recorded_fraction"], s["streams"]["video"]["recorded_fraction"]
-            whole = all(st["recorded_fraction"] == 1.0 for st in r["streams"].values())
+            fp, fs = _fraction(r["streams"]["video"])[1], _fraction(s["streams"]["video"])[1]
+            whole = all(_fraction(st)[1] == 1.0 for st in r["streams"].values())
             out.append(f"- {probe}: the parallel writer recorded {_pct(fp)} of the frames, the serial one "
                        f"{_pct(fs)} in the same run ({'more' if fp > fs else 'not more'}); "
                        f"{'every stream complete' if whole else 'not every stream complete'} with the parallel writer.")
