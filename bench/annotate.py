@@ -16,10 +16,10 @@ Scenarios:
 
 Each line gives the wall time (what a person waits) and the GUI thread's CPU time, which
 other programs sharing the cores cannot inflate. ``--decoder`` names who decodes, or
-several separated by commas to compare them in the same run: ``process`` (the default:
-a helper process reading chunks directly and decompressing a batch in parallel threads,
-into slots of Qt's RGB32 layout), ``h5py-process`` (the earlier design: the helper process
-reading through h5py, one RGB frame at a time), ``thread`` (a thread of the GUI process,
+several separated by commas to compare them in the same run: ``h5py-process`` (the
+default: the helper process reading through h5py, one RGB frame at a time), ``process``
+(the helper process reading chunks directly and decompressing a batch in parallel
+threads, into slots of Qt's RGB32 layout), ``thread`` (a thread of the GUI process,
 through h5py), ``chunks`` (the chunk decoding threads in the GUI process itself). ``--busy N`` runs N
 CPU-bound processes beside the benchmark (the issue's "one other CPU-bound process").
 ``--json FILE`` writes p50/p95 per scenario (held, back_to_back, label, jump) and size.
@@ -170,7 +170,7 @@ def main() -> int:
     parser.add_argument("--seconds-640", type=float, default=10.0)
     parser.add_argument("--seconds-1080", type=float, default=5.0)
     parser.add_argument("--dir", help="keep the recordings here (default: a temporary folder)")
-    parser.add_argument("--decoder", default="process",
+    parser.add_argument("--decoder", default="h5py-process",
                         help="process, h5py-process, thread or chunks; several separated by commas are run in turn")
     parser.add_argument("--busy", type=int, default=0, help="CPU-bound processes to run beside (default 0)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")

@@ -110,7 +110,7 @@ def annotate_section(report: dict) -> list[str]:
     out = ["### Annotation steps (`bench/annotate.py --json`)", "",
            f"Key press to frame painted, offscreen Qt, {report['busy']} CPU-bound process(es) running beside; "
            "decoders compared in the same run, in rounds of A B B A order with the steps pooled: `h5py-process` "
-           "(the earlier design: a helper process decoding through h5py, one RGB frame at a time), `process` "
+           "(the default: a helper process decoding through h5py, one RGB frame at a time), `process` "
            "(the helper process reading chunks directly and decompressing a batch in parallel threads, into "
            "Qt's RGB32 layout) and, where run, `chunks` (those threads in the GUI process itself).", "",
            _run_line(report) + ".", "",

@@ -99,15 +99,16 @@ class FrameCache:
     ``on_frame(index)`` is called (in the worker) when the frame the cursor is on
     enters the cache, ``on_window(window)`` when a window asked for with
     :meth:`request_window` is read, ``on_error(message)`` for what cannot be read.
-    ``decoder`` is ``"process"`` (a helper process reading raw chunks and decoding a
-    batch at a time in parallel threads, into slots of Qt's RGB32 layout; the worker
-    thread meanwhile), ``"h5py-process"`` (the helper process reading through h5py, one
-    RGB frame at a time: the earlier design, kept for comparison), ``"thread"`` (the
-    worker thread only, through h5py) or ``"chunks"`` (raw chunks decoded by threads of
-    this process, no helper). The cache owns the recording and closes it.
+    ``decoder`` is ``"h5py-process"`` (the default: a helper process reading through
+    h5py, one RGB frame at a time; the worker thread meanwhile), ``"process"`` (the
+    helper process reading raw chunks and decoding a batch at a time in parallel
+    threads, into slots of Qt's RGB32 layout: measured slower at 1080p on the loaded
+    development machine, see docs/performance.md, so not the default), ``"thread"``
+    (the worker thread only, through h5py) or ``"chunks"`` (raw chunks decoded by
+    threads of this process, no helper). The cache owns the recording and closes it.
     """
 
-    def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "process"):
+    def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "h5py-process"):
         if decoder not in DECODERS:
             raise ValueError(f"decoder must be one of {', '.join(DECODERS)}, not {decoder!r}")
         self._rec = recording

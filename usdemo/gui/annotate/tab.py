@@ -47,7 +47,7 @@ class AnnotateTab(QWidget):
     frame_shown = Signal(int)  # a frame was put on screen
     message = Signal(str, str)  # (level, text): a one-line message for the window's status bar
 
-    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "process"):
+    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "h5py-process"):
         super().__init__(parent)
         self.study = study
         self._new_workspace(study)
