@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -46,8 +48,9 @@ def test_chunk_decoder_prefetches_ahead_in_the_direction_of_travel(numbered):
 
 
 def test_chunk_decoder_keeps_the_frame_on_screen_and_reads_windows(numbered):
-    windows = []
-    cache = FrameCache(Recording.open(numbered), budget_bytes=10 * 24 * 32 * 3, decoder="chunks", on_window=windows.append)
+    windows, got_window = [], threading.Event()
+    cache = FrameCache(Recording.open(numbered), budget_bytes=10 * 24 * 32 * 3, decoder="chunks",
+                       on_window=lambda w: (windows.append(w), got_window.set()))
     try:
         cache.request(0)
         assert cache.wait_for(0, timeout=30)
@@ -57,8 +60,7 @@ def test_chunk_decoder_keeps_the_frame_on_screen_and_reads_windows(numbered):
             assert cache.wait_for(start, timeout=30)
         assert cache.has(0) and np.array_equal(shown, frame_pattern(0))
         cache.request_window(1.0, 2.0)
-        cache.request(81)
-        assert cache.wait_for(81, timeout=30)
+        assert got_window.wait(30)  # read by the worker, which the request woke
     finally:
         cache.close()
     assert windows and 0.99 <= windows[0].streams["ft"][0][0] <= 1.0

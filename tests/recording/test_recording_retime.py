@@ -150,7 +150,8 @@ def test_ft_versus_pose_lag_from_a_rocking_press(tmp_path):
     # a press that does not follow the rocking cannot be calibrated: said plainly
     with RecordingWriter(tmp_path / "flat.h5", subject="S1", frame_shape=None, streams={"imu": {}, "ft": {}}) as w:
         w.append("imu", quat.astype(np.float32), (t_imu * 1e9).astype(np.int64))
-        noise = np.c_[rng.normal(0, 1, (t_ft.size, 6))].astype(np.float32)
+        noise = np.zeros((t_ft.size, 6), np.float32)
+        noise[:, 2] = rng.normal(8.0, 1.0, t_ft.size)  # a press that ignores the rocking
         w.append("ft", noise, (t_ft * 1e9).astype(np.int64))
     with pytest.raises(RecordingError, match="follows the rocking"):
         calibrate_ft_recording(tmp_path / "flat.h5", max_lag_s=0.15)
