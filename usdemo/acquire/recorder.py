@@ -30,6 +30,7 @@ from usdemo.acquire.acquisition import Acquisition, StreamStatus, _Stamped, _Str
 from usdemo.acquire.device import Device, Sample
 from usdemo.errors import RecordingError
 from usdemo.jobs import Job, Progress, should_stop
+from usdemo.recording.schema import DEVICE_T_MISSING
 from usdemo.recording.writer import DiskFullError
 
 __all__ = ["Acquisition", "Recorder", "RecorderStatus", "StreamStatus"]
@@ -38,6 +39,15 @@ log = logging.getLogger(__name__)
 
 MIN_FREE_BYTES = 512 * 1024**2  # stop before the disk is full, with room to close the file
 WRITE_PERIOD_S = 0.02  # how often the writer drains the queues
+# Frames waiting for the compression threads, in seconds of video: past this, new frames
+# are dropped (and counted) rather than letting the flush wait on a backlog while the
+# pose and force queues fill: on an overloaded machine video gives way first.
+MAX_ENCODE_BACKLOG_S = 0.5
+_INTEGER_CLOCK_UNITS = ("us", "ns", "seq")  # device clocks that count whole ticks (usdemo.acquire.clock)
+
+
+def _integer_clock(device_clock: str | None) -> bool:
+    return bool(device_clock) and str(device_clock).split("_")[0] in _INTEGER_CLOCK_UNITS
 PREROLL_S = 2.0  # devices stream this long before t=0 so clock fits are past their warm-up at the start
 
 
@@ -90,7 +100,8 @@ class Recorder:
                  truth: dict[str, Callable[[Sample], int]] | None = None, lag_ms: dict[str, float] | None = None,
                  roi=None, flush_interval_s: float = 0.25, queue_s: float = 4.0,
                  min_free_bytes: int = MIN_FREE_BYTES, preroll_s: float = PREROLL_S,
-                 compression: str = "default", extra_attrs: dict | None = None):
+                 compression: str = "default", extra_attrs: dict | None = None,
+                 compress_threads: int | None = None):
         self.path = Path(path)
         if self.path.exists():
             raise RecordingError(f"{self.path}: already exists; a recording is never overwritten, choose a new name")
@@ -107,6 +118,7 @@ class Recorder:
         self.min_free_bytes = min_free_bytes
         self.preroll_s = preroll_s
         self.compression = compression
+        self.compress_threads = compress_threads  # None: a few threads; 0: inside h5py's write (RecordingWriter)
         self.extra_attrs = extra_attrs or {}
         self._writer = None
         self._writer_thread: threading.Thread | None = None
@@ -147,9 +159,15 @@ class Recorder:
         self._roi = acq.roi.hold()
         streams, frame_shape = {}, None
         for name, info in acq.infos.items():
+            clock_attrs = {"device_clock": info.device_clock or ""}
+            if info.device_clock_hz:
+                clock_attrs["device_clock_hz"] = float(info.device_clock_hz)
+            if info.device_clock_wrap:
+                clock_attrs["device_clock_wrap"] = int(info.device_clock_wrap)
             streams[name] = {"nominal_rate_hz": float(info.nominal_rate_hz), "source": info.source, "units": info.units,
                              "has_recv": True, "has_device_t": info.device_clock is not None, "has_seq": True,
-                             "attrs": {"device_clock": info.device_clock or ""}}
+                             "device_t_dtype": "int64" if _integer_clock(info.device_clock) else "float64",
+                             "attrs": clock_attrs}
             if name == "video":
                 frame_shape = tuple(acq.roi.shape()[:2])
         attrs = dict(self.extra_attrs)
@@ -165,7 +183,7 @@ class Recorder:
                 frame_shape=frame_shape, streams=streams, sim=bool(acq.truth), compression=self.compression,
                 truth_streams=[n for n in acq.truth if n in streams],  # a mixed rig: truth for the twins' streams only
                 swmr=True, flush_interval_s=self.flush_interval_s, t0_monotonic_ns=self._t0_ns,
-                t0_utc_ns=time.time_ns(), extra_attrs=attrs,
+                t0_utc_ns=time.time_ns(), extra_attrs=attrs, compress_threads=self.compress_threads,
             )  # fmt: skip
         except BaseException:
             acq.roi.release()
@@ -178,6 +196,7 @@ class Recorder:
         for w in acq.workers.values():
             w.queue.drain()
             w.queue_drops = 0
+            w.backlog_drops = 0
             w.recording = True
         self._writer.event(0, "start", attrs["rig"][:200])
         for name, info in acq.infos.items():
@@ -300,6 +319,9 @@ class Recorder:
         stamped = [s for s in stamped if s.t_host_ns >= self._t0_ns]
         if not stamped:
             return
+        if name == "video" and self._writer.encode_backlog() > max(8, MAX_ENCODE_BACKLOG_S * w.info.nominal_rate_hz):
+            w.backlog_drops += len(stamped)
+            return
         samples = [s.sample for s in stamped]
         if name == "video":
             roi = self._roi
@@ -314,12 +336,17 @@ class Recorder:
         recv = np.fromiter((s.recv_ns - self._t0_ns for s in samples), dtype=np.int64, count=len(samples))
         device_t = None
         if w.info.device_clock is not None:
-            device_t = np.array([np.nan if s.device_t is None else float(s.device_t) for s in samples])
+            if _integer_clock(w.info.device_clock):  # exact: ns since 1970 need 61 bits, a float64 has 53
+                device_t = np.array([DEVICE_T_MISSING if s.device_t is None else int(s.device_t) for s in samples],
+                                    dtype=np.int64)
+            else:
+                device_t = np.array([np.nan if s.device_t is None else float(s.device_t) for s in samples])
         seq = np.array([-1 if s.seq is None else int(s.seq) for s in samples], dtype=np.int64)
         true_t = None
         if w.truth is not None:
             true_t = np.fromiter((w.truth(s) - self._t0_ns for s in samples), dtype=np.int64, count=len(samples))
-        self._writer.append(name, data, t_ns, recv_ns=recv, device_t=device_t, seq=seq, true_t_ns=true_t)
+        # np.stack made ``data`` afresh: hand it over without another copy
+        self._writer.append(name, data, t_ns, recv_ns=recv, device_t=device_t, seq=seq, true_t_ns=true_t, copy=False)
         self._written[name] += len(samples)
 
     _RELATIVE = ("received", "dropped", "gaps", "duplicates", "reordered", "crc_errors", "resyncs", "reconnects")
@@ -341,7 +368,7 @@ class Recorder:
             connected[name] = bool(stats["connected"])
             kind = "reconnect" if connected[name] else "disconnect"
             self._writer.event(now, kind, f"{name}: {stats['last_error']}"[:200])
-        lost = stats["dropped"] + w.queue_drops
+        lost = stats["dropped"] + w.queue_drops + w.backlog_drops
         # one drop event per stream per second at most: a lossy link must not flood /events
         if lost > upstream[name] and now - self._last_drop_event.get(name, -(10**18)) >= 1_000_000_000:
             self._writer.event(now, "drop", f"{name}: {lost - upstream[name]} samples lost ({lost} in all)")
@@ -349,7 +376,7 @@ class Recorder:
             self._last_drop_event[name] = now
         counters = {k: int(stats[k]) for k in ("received", "dropped", "gaps", "duplicates", "reordered",
                                                 "crc_errors", "resyncs", "reconnects")}
-        counters["dropped"] += w.queue_drops
+        counters["dropped"] += w.queue_drops + w.backlog_drops
         self._writer.set_counters(name, counters)
 
     def _check_disk(self) -> None:

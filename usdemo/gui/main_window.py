@@ -54,6 +54,7 @@ class MainWindow(QMainWindow):
             tab.message.connect(self.show_message)
             self.tabs.addTab(tab, title)
         self.acquire.recording_saved.connect(self._recording_saved)
+        self.tabs.currentChanged.connect(self._tab_changed)
         self._build_menus()
         self._set_title()
         self.resize(1280, 800)
@@ -112,6 +113,10 @@ class MainWindow(QMainWindow):
             tab.set_study(study)
         self._set_title()
         self.show_message("info", f"study {study.root}")
+
+    def _tab_changed(self, index: int) -> None:
+        # The devices stream only while the Acquire tab is shown (or a recording is on).
+        self.acquire.set_shown(self.tabs.widget(index) is self.acquire, self.tabs.tabText(index))
 
     def all_tabs(self) -> tuple[Tab, ...]:
         return (self.acquire, self.annotate, self.model)

@@ -6,7 +6,11 @@ decodes: it takes frames out of the cache, and a worker thread keeps the cache f
 ahead of the cursor in the direction it moves (and a little behind it, for stepping
 back). The worker has the decoding done by a helper process
 (:mod:`usdemo.recording.decoder`: h5py holds the GIL while it decodes), and decodes
-itself only while that process starts or if it cannot. It also reads the windows of
+itself only while that process starts or if it cannot. With ``decoder="chunks"`` there
+is no process: frames are read as raw chunks and decompressed by a few threads at once
+(:class:`usdemo.recording.chunks.FrameDecoder`; lz4 releases the GIL), a batch of the
+frames ahead at a time, and the cache keeps each decompressed buffer itself, no copy
+into a slot. It also reads the windows of
 force and pose samples the plots show, so once a recording is open the GUI thread does
 not touch the file.
 
@@ -26,9 +30,11 @@ import numpy as np
 
 from usdemo.errors import UsdemoError
 from usdemo.quaternion import pose_angles
+from usdemo.recording.chunks import FrameDecoder, default_threads
 from usdemo.recording.decoder import DecoderProcess, make_pool, read_frame_into
 
 DEFAULT_BUDGET_BYTES = 256 * 1024 * 1024
+DECODERS = ("process", "h5py-process", "thread", "chunks")
 MAX_AHEAD, MAX_BEHIND = 64, 16
 # A window of samples is thinned to about this many per stream (a zoomed-out view of
 # an hour of 1 kHz force would otherwise read 86 MB to draw a thousand pixels).
@@ -93,28 +99,43 @@ class FrameCache:
     ``on_frame(index)`` is called (in the worker) when the frame the cursor is on
     enters the cache, ``on_window(window)`` when a window asked for with
     :meth:`request_window` is read, ``on_error(message)`` for what cannot be read.
-    ``decoder`` is ``"process"`` (a helper process, the worker thread meanwhile) or
-    ``"thread"`` (the worker thread only). The cache owns the recording and closes it.
+    ``decoder`` is ``"h5py-process"`` (the default: a helper process reading through
+    h5py, one RGB frame at a time; the worker thread meanwhile), ``"process"`` (the
+    helper process reading raw chunks and decoding a batch at a time in parallel
+    threads, into slots of Qt's RGB32 layout: measured slower at 1080p on the loaded
+    development machine, see docs/performance.md, so not the default), ``"thread"``
+    (the worker thread only, through h5py) or ``"chunks"`` (raw chunks decoded by
+    threads of this process, no helper). The cache owns the recording and closes it.
     """
 
-    def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "process"):
-        if decoder not in ("process", "thread"):
-            raise ValueError(f"decoder must be 'process' or 'thread', not {decoder!r}")
+    def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "h5py-process"):
+        if decoder not in DECODERS:
+            raise ValueError(f"decoder must be one of {', '.join(DECODERS)}, not {decoder!r}")
         self._rec = recording
         self.n_frames = int(recording.n_frames)
         h, w = recording.frame_shape
-        self.frame_bytes = int(h) * int(w) * 3
+        self.frame_bytes = int(h) * int(w) * (4 if decoder in ("process", "chunks") else 3)  # B,G,R,255 or RGB
         self.capacity = min(max(8, int(budget_bytes) // max(self.frame_bytes, 1)), max(self.n_frames, 1))
         # Leave room in the cache for frames the user stepped over recently.
         self.ahead = max(1, min(MAX_AHEAD, self.capacity * 2 // 3))
         self.behind = max(1, min(MAX_BEHIND, self.capacity // 6))
         self.on_frame, self.on_window, self.on_error = on_frame, on_window, on_error
         self.stats = CacheStats()
-        self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder == "process")
+        self._chunks: FrameDecoder | None = None
+        if decoder == "chunks":
+            # frames kept in the byte order Qt paints without converting (see FrameDecoder)
+            self._chunks = FrameDecoder(recording, bgrx=True)
+            self._pool, self._shm = [None] * self.capacity, None  # slots hold the decoders' own buffers
+        else:
+            channels = 4 if decoder == "process" else 3  # B,G,R,255: painted without a conversion
+            self._pool, self._shm = make_pool(self.capacity, (h, w), shared=decoder.endswith("process"), channels=channels)
+        # a batch is as many frames as threads: a jump waits for at most one batch before its frame
+        self._batch = default_threads() if decoder in ("process", "chunks") else 1
         self._process = None
         if self._shm is not None:
             try:
-                self._process = DecoderProcess(str(recording.path), self._shm, self._pool.shape)
+                self._process = DecoderProcess(str(recording.path), self._shm, self._pool.shape,
+                                               h5py=decoder == "h5py-process")
             except OSError:
                 self._process = None  # no process: the worker thread decodes, as before it starts
         self._windows = WindowReader(recording)
@@ -134,15 +155,25 @@ class FrameCache:
 
     @property
     def decoder(self) -> str:
-        """Who decodes now: ``process`` once the helper runs, else ``thread``."""
+        """Who decodes now: ``chunks``, ``process`` once the helper runs, else ``thread``."""
+        if self._chunks is not None:
+            return "chunks"
         return "process" if self._process is not None and self._process.ready else "thread"
 
     # -- the GUI side --------------------------------------------------------------------
     def get(self, index: int) -> np.ndarray | None:
-        """The decoded frame if cached (never decodes), else None.
+        """The decoded frame (H, W, 3 RGB) if cached (never decodes), else None.
 
         The frame returned is kept until another one is taken: it is the one on screen.
         """
+        frame = self.get_for_display(index)
+        if frame is not None and frame.shape[-1] == 4:
+            return frame[..., 2::-1]  # the RGB view of B, G, R, X: no copy
+        return frame
+
+    def get_for_display(self, index: int) -> np.ndarray | None:
+        """Like :meth:`get`, in the layout the cache holds: (H, W, 3) RGB, or with the
+        ``chunks`` decoder (H, W, 4) B, G, R, 255, which is Qt's ``QImage.Format_RGB32``."""
         with self._cond:
             slot = self._slot_of.get(index)
             if slot is None:
@@ -199,6 +230,8 @@ class FrameCache:
         self._thread.join(timeout=10)
         if self._process is not None:
             self._process.close()
+        if self._chunks is not None:
+            self._chunks.close()
         self._slot_of.clear()
         self._pool = None
         if self._shm is not None:
@@ -240,11 +273,17 @@ class FrameCache:
                 todo = todo[1:]
             if window is not None:
                 self._read_window(*window)
-            for i in todo:
+            batch = self._batch
+            for k in range(0, len(todo), batch):
                 with self._cond:
                     if self._stopping or self._generation != generation or self._window is not None:
                         break
-                self._decode(i)
+                if self._chunks is not None:
+                    self._decode_chunks(todo[k:k + batch])
+                elif batch > 1 and self._process is not None and self._process.ready:
+                    self._decode_in_process(todo[k:k + batch])
+                else:
+                    self._decode(todo[k])
             else:
                 with self._cond:
                     if self._generation == generation:
@@ -267,7 +306,72 @@ class FrameCache:
                 return self._slot_of.pop(victim)
         raise RuntimeError("frame cache: every slot is protected")  # capacity > plan + 1 by construction
 
+    def _decode_in_process(self, indices: list[int]) -> None:
+        """Have the helper process decode several frames at once, in its threads."""
+        with self._cond:
+            indices = [i for i in indices if i not in self._slot_of]
+            slots = []
+            for _ in indices:
+                try:
+                    slots.append(self._take_slot())
+                except RuntimeError:
+                    break
+            indices = indices[:len(slots)]
+        try:
+            errors = self._process.decode_many(list(zip(indices, slots)))
+        except ChildProcessError as exc:
+            with self._cond:
+                self._free.extend(slots)
+            self._report(f"{exc}; decoding in this process from now on (slower steps)")
+            return
+        for index, slot, error in zip(indices, slots, errors):
+            with self._cond:
+                if error is not None:
+                    self._free.append(slot)
+                    self._failed.add(index)
+                else:
+                    self._slot_of[index] = slot
+                    self.stats.decoded += 1
+                    self.stats.decoded_in_process += 1
+                self._cond.notify_all()
+                wanted = index == self._target[0]
+            if error is not None:
+                self._report(error)
+            elif wanted and self.on_frame is not None:
+                self.on_frame(index)
+
+    def _decode_chunks(self, indices: list[int]) -> None:
+        """Decode several frames at once in the chunk decoder's threads."""
+        with self._cond:
+            indices = [i for i in indices if i not in self._slot_of]
+            slots = []
+            for _ in indices:
+                try:
+                    slots.append(self._take_slot())
+                except RuntimeError:
+                    break
+            indices = indices[:len(slots)]
+        for (index, frame), slot in zip(self._chunks.decode(indices), slots):
+            if isinstance(frame, BaseException):
+                with self._cond:
+                    self._free.append(slot)
+                    self._failed.add(index)
+                    self._cond.notify_all()
+                self._report(f"frame {index} cannot be read ({frame})" if not isinstance(frame, UsdemoError) else str(frame))
+                continue
+            with self._cond:
+                self._pool[slot] = frame
+                self._slot_of[index] = slot
+                self.stats.decoded += 1
+                self._cond.notify_all()
+                wanted = index == self._target[0]
+            if wanted and self.on_frame is not None:
+                self.on_frame(index)
+
     def _decode(self, index: int) -> None:
+        if self._chunks is not None:
+            self._decode_chunks([index])
+            return
         with self._cond:
             if index in self._slot_of:
                 return

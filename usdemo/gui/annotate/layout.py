@@ -20,6 +20,7 @@ from usdemo.gui.annotate.player import SPEEDS
 from usdemo.gui.annotate.plots import SignalPlots
 from usdemo.gui.annotate.review import ReviewPanel
 from usdemo.gui.annotate.timeline import LabelTimeline
+from usdemo.gui.annotate.frame_image import FrameImageItem
 
 
 def setup_ui(tab) -> None:
@@ -89,7 +90,7 @@ def setup_ui(tab) -> None:
     tab.frame_view.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
     tab.frame_box = pg.ViewBox(lockAspect=True, invertY=True, enableMenu=False)
     tab.frame_view.setCentralItem(tab.frame_box)
-    tab.image = pg.ImageItem(axisOrder="row-major")
+    tab.image = FrameImageItem(axisOrder="row-major")
     tab.frame_box.addItem(tab.image)
     tab.plots = SignalPlots()
     tab.plots.window_wanted.connect(lambda t0, t1: tab.cache and tab.cache.request_window(t0, t1))

@@ -49,7 +49,7 @@ class AnnotateTab(PeopleMixin, QWidget):
     frame_shown = Signal(int)  # a frame was put on screen
     message = Signal(str, str)  # (level, text): a one-line message for the window's status bar
 
-    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "process"):
+    def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "h5py-process"):
         super().__init__(parent)
         self.study = study
         self._new_workspace(study)
@@ -310,10 +310,10 @@ class AnnotateTab(PeopleMixin, QWidget):
             self.cache.request(self._wanted, self._direction)
 
     def _put_frame(self, frame: int) -> bool:
-        image = self.cache.get(frame)
+        image = self.cache.get_for_display(frame)  # with the chunks decoder: Qt's RGB32 bytes, no copy
         if image is None:
             return False
-        self.image.setImage(image, autoLevels=False)
+        self.image.set_frame(image)
         self.displayed = frame
         self.frame_shown.emit(frame)
         return True
