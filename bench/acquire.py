@@ -227,8 +227,8 @@ def _run_with_preview(rec: Recorder, run) -> int:
         from usdemo.acquire.pacing import PreviewPacer
         from usdemo.gui.acquire.video_view import VideoView
     except ImportError:
-        from usdemo.gui.pacing import PreviewPacer
-        from usdemo.gui.video_view import VideoView
+        from usdemo.acquire.pacing import PreviewPacer
+        from usdemo.gui.acquire.video_view import VideoView
 
     app = QApplication.instance() or QApplication([])
     view = VideoView()

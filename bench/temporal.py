@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, simulated_config
+from usdemo.acquire.rig import simulated_config
+from usdemo.rig import build_rig
 from usdemo.acquire.temporal import calibrate_recording
 
 

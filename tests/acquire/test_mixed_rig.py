@@ -10,7 +10,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from usdemo.acquire.recorder import Recorder
-from usdemo.acquire.rig import build_rig, load_rig
+from usdemo.acquire.rig import load_rig
+from usdemo.rig import build_rig
 from usdemo.recording import Recording
 from usdemo.sim import demonstrate, make_subject
 from usdemo.sim.devices.netft import NetFTTwin
