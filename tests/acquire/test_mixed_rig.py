@@ -12,6 +12,7 @@ import numpy as np
 from usdemo.acquire.recorder import Recorder
 from usdemo.acquire.rig import load_rig
 from usdemo.rig import build_rig
+from usdemo.jobs import run_to_end
 from usdemo.recording import Recording
 from usdemo.sim import demonstrate, make_subject
 from usdemo.sim.devices.netft import NetFTTwin
@@ -50,8 +51,7 @@ def test_real_netft_driver_against_the_twin_next_to_sim_video_and_imu(tmp_path):
         with build_rig(cfg) as rig:
             assert set(rig.truth) == {"video", "imu"}
             rec = Recorder(path, rig.devices, subject="LAB-01", truth=rig.truth, preroll_s=0.3)
-            for status in rec.run(duration_s=1.5, status_interval_s=0.1):
-                pass
+            status = run_to_end(rec.run(duration_s=1.5, status_interval_s=0.1))
     assert status.error == "", status.error
     assert status.stop_reason == "duration reached"
     with Recording.open(path) as r:
