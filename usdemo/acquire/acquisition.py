@@ -129,7 +129,8 @@ class _StreamWorker:
         self.lag_ns = lag_ns  # temporal calibration: this stream's samples are stamped this much late
         self.truth = truth
         self.recording = False
-        self.queue_drops = 0
+        self.queue_drops = 0  # counted by the reader thread (queue full)
+        self.backlog_drops = 0  # counted by the recorder's writer thread (compression backlog): one writer per counter
         self.stop = threading.Event()
         self.error = ""
         self._recent: collections.deque = collections.deque(maxlen=16384)  # receive times, for the live rate
@@ -173,7 +174,7 @@ class _StreamWorker:
         clock = self.mapper.state()
         return StreamStatus(
             name=self.name, source=self.info.source, connected=bool(st.get("connected")), received=st["received"],
-            written=written, dropped=st["dropped"], queue_drops=self.queue_drops, gaps=st["gaps"],
+            written=written, dropped=st["dropped"], queue_drops=self.queue_drops + self.backlog_drops, gaps=st["gaps"],
             crc_errors=st["crc_errors"], reconnects=st["reconnects"], rate_hz=self.rate_hz(now_ns),
             nominal_rate_hz=self.info.nominal_rate_hz, clock_offset_ms=clock.offset_s * 1e3,
             clock_drift_ppm=clock.drift_ppm, clock_delay_ms=clock.delay_p50_ms, clock_ok=clock.ok, last_error=self.error or st["last_error"],

@@ -115,26 +115,66 @@ def krippendorff_alpha(matrix: np.ndarray) -> float | None:
     return _quiet(krippendorff.alpha, reliability_data=data, level_of_measurement="nominal", value_domain=[BAD, GOOD])
 
 
+# What each figure says, in plain words (the CLI report and the review panel both show these).
+MEANINGS = {
+    "raw_agreement": "share of annotator pairs giving a frame the same label",
+    "fleiss_kappa": "agreement beyond chance, over frames everyone labelled (1 perfect, 0 chance)",
+    "krippendorff_alpha": "agreement beyond chance, missing labels allowed (above 0.8 reliable, below 0.67 doubtful)",
+    "gwet_ac1": "agreement beyond chance that stays fair when most frames are one class (1 perfect, 0 chance)",
+}
+TERMS = {
+    "raw_agreement": "raw agreement",
+    "fleiss_kappa": "Fleiss' kappa",
+    "krippendorff_alpha": "Krippendorff's alpha",
+    "gwet_ac1": "Gwet's AC1",
+}
+
+
+def strength(value: float | None) -> str:
+    """A chance-corrected statistic in words (Landis & Koch's bands, the usual reading)."""
+    if value is None:
+        return "cannot be computed on these labels"
+    for limit, word in ((0.0, "no better than chance"), (0.2, "slight"), (0.4, "fair"), (0.6, "moderate"), (0.8, "substantial")):
+        if value <= limit:
+            return word
+    return "almost perfect"
+
+
+def summary_lines(report: dict) -> list[tuple[str, float | None, str]]:
+    """(term, value, plain meaning) for the headline figures of an :func:`agreement_report`."""
+    out = []
+    for key, term in TERMS.items():
+        value = report.get(key)
+        meaning = MEANINGS[key]
+        if key != "raw_agreement":
+            meaning = f"{strength(value)}: {meaning}"
+        out.append((term, value, meaning))
+    return out
+
+
 def pair_key(a: str, b: str) -> str:
     # '/' cannot occur in an annotator name, so the key splits back unambiguously.
     return f"{a}/{b}"
 
 
-def agreement_report(matrix: np.ndarray, annotators: list[str], session_ids: list[str] | np.ndarray | None = None, frames: np.ndarray | None = None) -> dict:
+def agreement_report(matrix: np.ndarray, annotators: list[str], session_ids: list[str] | np.ndarray | None = None,
+                     frames: np.ndarray | None = None, pairs: bool = True) -> dict:
     """Every statistic above plus per-annotator counts and the list of disagreements.
 
     ``frames`` (default 0..n-1) and ``session_ids`` label the rows in the disagreement
-    list when the matrix pools several recordings.
+    list when the matrix pools several recordings. ``pairs=False`` leaves out the
+    per-pair figures (Cohen's kappa needs scikit-learn, slow to load), for a view that
+    shows only the headline ones.
     """
     matrix = np.asarray(matrix, dtype=np.int8)
     n_frames, n_ann = matrix.shape
     table, r = _counts(matrix)
     frames = np.arange(n_frames) if frames is None else np.asarray(frames)
-    pairs = []
-    for i, j in combinations(range(n_ann), 2):
+    pair_list = []
+    for i, j in combinations(range(n_ann), 2) if pairs else ():
         both = (matrix[:, i] != ABSENT) & (matrix[:, j] != ABSENT)
         sub = matrix[both][:, [i, j]]
-        pairs.append({
+        pair_list.append({
             "annotators": [annotators[i], annotators[j]],
             "n_frames": int(both.sum()),
             "raw_agreement": float(np.mean(sub[:, 0] == sub[:, 1])) if both.any() else None,
@@ -170,8 +210,8 @@ def agreement_report(matrix: np.ndarray, annotators: list[str], session_ids: lis
         "n_frames_complete": fk_n,
         "raw_agreement": raw_agreement(matrix),
         "full_agreement": float(np.mean((table[r >= 2] == 0).any(axis=1))) if (r >= 2).any() else None,
-        "cohen_kappa": {pair_key(*p["annotators"]): p["cohen_kappa"] for p in pairs},
-        "pairs": pairs,
+        "cohen_kappa": {pair_key(*p["annotators"]): p["cohen_kappa"] for p in pair_list},
+        "pairs": pair_list,
         "fleiss_kappa": fk,
         "krippendorff_alpha": krippendorff_alpha(matrix),
         "gwet_ac1": gwet_ac1(matrix),

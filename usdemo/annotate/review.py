@@ -24,6 +24,18 @@ from usdemo.annotate.store import LabelStore, RecordingRef
 from usdemo.runs import find_runs
 
 SAID = {1: "1", 0: "0", -1: "–"}
+# What each merge outcome means, in words a clinician reads; the precise term stays in tooltips.
+PLAIN_SOURCE = {
+    "unanimous": "everyone agrees",
+    "majority": "most votes agree",
+    "tie": "votes split evenly",
+    "too-few-votes": "not enough votes yet",
+    "incomplete": "someone has not labelled it",
+    "adjudicated": "decided by the adjudicator",
+    "adjudicators-disagree": "adjudicators disagree",
+    "dawid-skene": "weighted by each annotator's accuracy",
+    "uncertain": "too uncertain to decide",
+}
 
 
 @dataclass(frozen=True)
@@ -108,6 +120,29 @@ class ReviewData:
         return self.vote.disputed | ((self.vote.labels == UNDECIDED) & voted)
 
     @property
+    def needs_decision(self) -> np.ndarray:
+        """Frames the vote left undecided although someone labelled them (bool per frame):
+        what waits for the adjudicator. Disputed frames a majority settled are not in it."""
+        if self.vote is None:
+            return np.zeros(self.ref.n_frames, dtype=bool)
+        voted = (self.vote.n_good + self.vote.n_bad) > 0
+        return (self.vote.labels == UNDECIDED) & voted
+
+    @property
+    def open_runs(self) -> list[Disagreement]:
+        """Disagreements still waiting for a decision: not decided, and not settled by the vote."""
+        return [d for d in self.disagreements if not d.decided and d.merged == UNDECIDED]
+
+    def agreement(self) -> dict | None:
+        """The agreement report of the votes (as ``usdemo labels report`` gives it), or None
+        when fewer than two people voted."""
+        from usdemo.annotate.agreement import agreement_report
+
+        if len(self.names) < 2:
+            return None
+        return agreement_report(self.matrix, self.names, pairs=False)
+
+    @property
     def merged_labels(self) -> np.ndarray:
         if self.result is None:
             return np.full(self.ref.n_frames, UNDECIDED, dtype=np.int8)
@@ -138,8 +173,8 @@ class ReviewData:
         return out
 
     def next_open(self, after: int) -> int | None:
-        """The first frame after ``after`` (wrapping) still to adjudicate and not decided."""
-        todo = np.flatnonzero(self.to_adjudicate & ~self.decided())
+        """The first frame after ``after`` (wrapping) waiting for a decision and not decided."""
+        todo = np.flatnonzero(self.needs_decision & ~self.decided())
         if todo.size == 0:
             return None
         later = todo[todo > after]

@@ -2,6 +2,8 @@
 
 A thin view over :class:`~usdemo.acquire.session.RigSession`: buttons call the session,
 and one QTimer (25 Hz) polls it and redraws from the acquisition's ring buffers. The
+devices stream only while this tab is shown or a recording is on (:meth:`AcquireTab.set_shown`,
+called by the window): on another tab the session stops them, and the timer only polls. The
 devices read in the core's threads and the recorder writes in its own, so a slow redraw
 only makes the preview skip frames; it never costs the file a sample.
 """
@@ -30,6 +32,7 @@ from usdemo.study import Study
 log = logging.getLogger(__name__)
 
 STATUS_S = 0.16  # status figures about 6 times a second: text layout costs more than curves
+HIDDEN_PERIOD_MS = 500  # another tab is shown: poll the session twice a second, draw nothing
 
 
 class AcquireTab(QWidget):
@@ -43,6 +46,7 @@ class AcquireTab(QWidget):
         self._closed = False
         self._saved = None  # the last recording's final status this tab has reported
         self._subject = ""  # the subject of the recording running now
+        self._shown = True
         self.pacer = PreviewPacer()
 
         self.rig_label = QLabel()
@@ -201,6 +205,25 @@ class AcquireTab(QWidget):
             log.exception("action failed")
             self._notify(Notice("error", describe(exc)))
 
+    def set_shown(self, shown: bool, where: str = "") -> None:
+        """The window shows this tab (True), or the tab called ``where`` instead.
+
+        The devices are needed only here: on another tab the session stops them (never a
+        recording: it goes on, and the devices stop once it has ended), and they start
+        again when this tab is shown.
+        """
+        if shown == self._shown:
+            return
+        self._shown = shown
+        if shown:
+            self.timer.setInterval(self.pacer.period_ms)
+            self.session.set_needed(True)
+            return
+        self.timer.setInterval(HIDDEN_PERIOD_MS)
+        self.session.set_needed(False, f"while the {where} tab is shown; they start again on the Acquire tab")
+        if self.session.recording:
+            self.message.emit("info", f"the recording goes on while the {where} tab is shown")
+
     # -- the timer ---------------------------------------------------------------------------
     def _tick(self) -> None:
         try:
@@ -249,9 +272,12 @@ class AcquireTab(QWidget):
             self.video.show_message(f"starting the {s.config.name}…")
         elif s.state == "failed":
             self.video.show_message("the rig did not start: see the message above")
+        elif s.state == "paused":
+            self.video.show_message("devices stopped while another tab was shown")
         self._show_roi()
         self.plots.show_values()
-        self._pace(snap)
+        if self._shown:  # the pacer weighs this tab's own drawing: none while hidden
+            self._pace(snap)
 
     def _pace(self, snap) -> None:
         """Slow the preview when the GUI takes too much CPU or the video starts losing frames."""

@@ -54,6 +54,11 @@ class GuideView(QWidget):
         self.decision = None
         self.live_times: list[float] = []
         self.live_result = None
+        self._borrowed = False  # the devices were started for live guidance and are stopped after it
+        self.waiting = QTimer(self)
+        self.waiting.setInterval(100)
+        self.waiting.timeout.connect(self._wait_for_rig)
+        self.waited = 0.0
         self.controls = GuideControls()
         c = self.controls
         c.load.clicked.connect(self.load)
@@ -225,6 +230,7 @@ class GuideView(QWidget):
 
     def _failed(self, text: str) -> None:
         self.worker = None
+        self._release_rig()
         self.notice.setText(text)
         self.message.emit("error", text)
         self.controls.live.setChecked(False)
@@ -265,22 +271,53 @@ class GuideView(QWidget):
     # -- live -------------------------------------------------------------------------------------
     def _live(self, on: bool) -> None:
         if not on:
+            self.waiting.stop()
             if self.worker is not None:
                 self.worker.stop()
+            else:
+                self._release_rig()
             return
         session = self.rig_session
-        if session is None or session.state != "running" or session.acquisition is None:
-            self.notice.setText("Live guidance reads the Acquire tab's rig: start it there (the simulated rig by default)")
-            self.controls.live.setChecked(False)
-            return
         if not self.runs:
             self.notice.setText("No trained run in this study yet: train one in the Train view")
             self.controls.live.setChecked(False)
             return
+        if session is None or session.state in ("failed", "stopped"):
+            self.notice.setText("Live guidance reads the Acquire tab's rig: start it there (the simulated rig by default)")
+            self.controls.live.setChecked(False)
+            return
+        if session.state != "running" or session.acquisition is None:
+            # The window pauses the devices while another tab is shown: guidance needs them.
+            self._borrowed = not session.needed
+            session.set_needed(True)
+            self.notice.setText("starting the rig's devices for live guidance…")
+            self.waited = time.monotonic()
+            self.waiting.start()
+            return
+        self._start_live()
+
+    def _wait_for_rig(self) -> None:
+        session = self.rig_session
+        if session.state == "running" and session.acquisition is not None:
+            self.waiting.stop()
+            self._start_live()
+        elif session.state in ("failed", "stopped") or time.monotonic() - self.waited > 60:
+            self.waiting.stop()
+            self.notice.setText(f"the rig did not start: {session.error or session.state}; see the Acquire tab")
+            self.controls.live.setChecked(False)
+
+    def _release_rig(self) -> None:
+        if self._borrowed and self.rig_session is not None:
+            self._borrowed = False
+            self.rig_session.set_needed(False, "after live guidance; they start again on the Acquire tab")
+
+    def _start_live(self) -> None:
+        session = self.rig_session
         self._stop_worker()
         c = self.controls
         run = self.runs[c.run.currentIndex()]
         sampler, n, seed, igtl, port = c.sampler.currentText(), c.n.value(), c.seed.value(), c.igtl.isChecked(), c.port.value()
+        rate = c.rate.value()
         acquisition = session.acquisition
         self.live_times, self.decisions = [], {}
         self.live_q: list[float] = []
@@ -299,7 +336,7 @@ class GuideView(QWidget):
 
                 sender = ProposalSender(port, "127.0.0.1")
             try:
-                return (yield from guide_acquisition(guide, acquisition, sender, max_rate_hz=c.rate.value(), stop=stop))
+                return (yield from guide_acquisition(guide, acquisition, sender, max_rate_hz=rate, stop=stop))
             finally:
                 if sender is not None:
                     sender.close()
@@ -328,6 +365,7 @@ class GuideView(QWidget):
     def _live_done(self, result) -> None:
         self.worker = None
         self.live_result = result
+        self._release_rig()
         self.controls.live.setChecked(False)
         sent = f", {result.sent} sent over OpenIGTLink" if result is not None and result.address else ""
         self.message.emit("info", f"live guidance: {len(result.decisions) if result else 0} proposals{sent}")
@@ -341,6 +379,7 @@ class GuideView(QWidget):
 
     def shutdown(self) -> bool:
         self.player.stop()
+        self.waiting.stop()
         self._stop_worker()
         if self.guide is not None:
             self.guide.close()
