@@ -54,7 +54,10 @@ def _start_simulation(rig: Rig) -> None:
     sim = rig.config.simulation
     subject = make_subject(int(sim.get("subject", 1)))
     seed = int(sim.get("seed", 0))
-    length = float(sim.get("demonstration_s", 600.0))
+    # The sonographer's whole session is planned before the twins start (she judges about
+    # three rendered images per second of scan), so a long default makes every start
+    # slow; the scan replays from its beginning when a recording outlasts it.
+    length = float(sim.get("demonstration_s", 120.0))
     motion = sim.get("motion", "demonstration")
     if motion == "demonstration":
         demo = demonstrate(subject, length, seed=seed)

@@ -107,10 +107,14 @@ def test_clock_offset_drift_and_delay_keep_truth_exact():
         assert s.recv_ns - t >= 1e6  # at least the minimum transport delay (no upper bound: load)
 
 
-def test_lost_frames_are_counted_as_dropped():
+@pytest.mark.parametrize("loss_rate", [0.25, 0.85])
+def test_lost_frames_are_counted_as_dropped(loss_rate):
+    """Exactly, from the card's frame sequence: at 85 % loss fewer than a fifth of the
+    intervals are one period long, where an estimate from frame times would take the
+    rate for a lower one and stop counting."""
     scan = SimulatedScan(StandInDemo())
-    src = SimVideoSource(scan, StandInPhantom(), size=SIZE, fps=60.0, faults=Faults(loss_rate=0.25, seed=5))
-    got = _stream(src, 1.0)
+    src = SimVideoSource(scan, StandInPhantom(), size=SIZE, fps=60.0, faults=Faults(loss_rate=loss_rate, seed=5))
+    got = _stream(src, 1.0, until=lambda g: len(g) >= 20)
     k = np.round((np.array([src.true_ns(s) for s in got]) - scan.t0_ns) * 60 / 1e9).astype(int)
     missing = int(np.sum(np.diff(k) - 1))
     assert missing > 0

@@ -176,6 +176,13 @@ class Recorder:
             attrs["video_roi_xywh"] = list(self._roi)
         if acq.lag_ms:
             attrs["temporal_calibration_ms"] = repr(dict(acq.lag_ms))
+        # Counters in the file and the status count this recording only, not the preview
+        # before it: the baseline is taken before t0, and only samples stamped and received
+        # from t0 on are written, so every loss between two written samples was counted
+        # after the baseline (a device counts a loss when it delivers the sample after it).
+        # Taken after the writer opened, frames delivered during its creation would reach
+        # the file with their losses left out of the count.
+        self._base = {name: w.device.stats.as_dict() for name, w in acq.workers.items()}
         self._t0_ns = time.monotonic_ns()
         try:
             self._writer = RecordingWriter(
@@ -191,8 +198,6 @@ class Recorder:
                 acq.stop()
             raise
         self._written = {name: 0 for name in acq.workers}
-        # Counters in the file and the status count this recording only, not the preview before it.
-        self._base = {name: w.device.stats.as_dict() for name, w in acq.workers.items()}
         for w in acq.workers.values():
             w.queue.drain()
             w.queue_drops = 0
@@ -316,7 +321,8 @@ class Recorder:
         self._finish(ok)
 
     def _write_batch(self, name: str, w: _StreamWorker, stamped: list[_Stamped]) -> None:
-        stamped = [s for s in stamped if s.t_host_ns >= self._t0_ns]
+        t0 = self._t0_ns
+        stamped = [s for s in stamped if s.t_host_ns >= t0 and s.sample.recv_ns >= t0]
         if not stamped:
             return
         if name == "video" and self._writer.encode_backlog() > max(8, MAX_ENCODE_BACKLOG_S * w.info.nominal_rate_hz):

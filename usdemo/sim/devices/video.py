@@ -2,7 +2,7 @@
 
 :class:`SimVideoSource` stands in for a capture card behind :class:`~usdemo.acquire.
 video.UvcCapture` (a V4L2 device cannot be faked from user space, so the twin is a
-Device itself and shares the driver's drop detection, ROI and buffering code). Frame
+Device itself and shares the driver's ROI and buffering code). Frame
 ``k`` is acquired at the true time ``T_k = scan.t0_ns + k / fps`` and shows the probe
 state at ``T_k``; its timestamps are what a V4L2 driver would give, shifted by the
 injected video latency:
@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from usdemo.acquire.device import Device, DeviceInfo, Sample
-from usdemo.acquire.frame_queue import FrameGapDetector, SampleQueue
+from usdemo.acquire.frame_queue import SampleQueue
 from usdemo.acquire.roi import RoiControl, RoiMixin
 from usdemo.acquire.threads import DeviceThreads
 from usdemo.errors import ConfigError
@@ -128,7 +128,10 @@ class SimVideoSource(RoiMixin, Device):
     ``delay_max_ms`` (transport delay), ``clock_offset_s`` / ``drift_ppm``.
     A frame is skipped when its render would finish more than ``BUFFERS`` periods
     late, as a V4L2 card overwrites its buffers when nobody fetches them; ``overruns``
-    counts these (the drop detector counts them as dropped, as the real one would).
+    counts these. Drops are counted from the card's frame sequence (as V4L2's
+    ``v4l2_buffer.sequence`` numbers frames): lost, overrun and unplugged frames alike,
+    exactly, however many go missing. The capture-card driver, which OpenCV gives no
+    sequence, estimates them from frame times instead (FrameGapDetector).
     """
 
     stream = "video"
@@ -165,7 +168,7 @@ class SimVideoSource(RoiMixin, Device):
         self._rng = self.faults.rng(salt=0x71DE0)
         self._seq = 0
         self._next_k: int | None = None
-        self._gaps = FrameGapDetector(self.fps)
+        self._last_k: int | None = None  # the last frame delivered; None after a pause
         self.overruns = 0
         self.render_ms: float | None = None
 
@@ -219,7 +222,7 @@ class SimVideoSource(RoiMixin, Device):
             return
         self._threads.stop()  # a renderer that ended on its own
         self._queue.clear()
-        self._gaps.reset()
+        self._last_k = None  # a pause by stop() is not a drop
         # Begin a few frames ahead so the first one can be rendered before it is due.
         now_k = (time.monotonic_ns() - self.scan.t0_ns) * self.fps * 1e-9
         self._next_k = max(int(np.ceil(now_k)) + 2, self._next_k or 0)
@@ -275,11 +278,12 @@ class SimVideoSource(RoiMixin, Device):
             if wait_s > 0 and self._halt.wait(wait_s):
                 self._next_k = k  # not delivered: it is due again after a restart
                 return
-            self._deliver(frame, time.monotonic_ns(), self._device_ms(stamp_ns))
+            self._deliver(frame, time.monotonic_ns(), self._device_ms(stamp_ns), k)
 
-    def _deliver(self, frame: np.ndarray, recv_ns: int, device_ms: float) -> None:
+    def _deliver(self, frame: np.ndarray, recv_ns: int, device_ms: float, k: int) -> None:
         data = np.ascontiguousarray(self._roi_ctl.apply(frame))  # a crop is copied, a full frame is not
-        lost = self._gaps.update(device_ms * 1e-3)
+        lost = 0 if self._last_k is None else max(0, k - self._last_k - 1)
+        self._last_k = k
         self.stats.add(received=1, dropped=lost, gaps=1 if lost else 0)
         self._queue.put(Sample(data=data, recv_ns=recv_ns, device_t=device_ms, seq=self._seq))
         self._seq += 1
