@@ -100,6 +100,8 @@ def annotate_shot(study_dir: str, out: str, annotator: str, frame: int, review: 
     if not tab.open_recording(sorted(study.recordings())[0]) or not tab.set_annotator(annotator):
         raise SystemExit("screenshots: the Annotate tab did not open the recording")
     tab.session.go_to(frame)
+    # Review mode asks whether to end blind labelling; the annotator answers yes.
+    tab.ask = lambda question: True
     if review and not tab.set_review_mode(True):
         raise SystemExit("screenshots: review mode did not open")
     settle(lambda: tab.displayed == tab._wanted == frame)
@@ -163,8 +165,12 @@ def main() -> int:
             target.unlink()
         cmd = [sys.executable, __file__, "--annotate-shot", str(studies["clinic"]), str(target), annotator, str(frame),
                "review" if review else "label"]
-        done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-        log.append({"command": f"annotate tab: {annotator} at frame {frame}{', review mode' if review else ''}",
+        try:
+            done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
+        except subprocess.TimeoutExpired:
+            raise SystemExit(f"screenshots: {name} did not finish in 180 s (a dialog waiting for an answer?)") from None
+        log.append({"command": f"annotate tab: {annotator} at frame {frame}"
+                               f"{', review mode (asked to end blind labelling: yes)' if review else ''}",
                     "exit": done.returncode})
         if done.returncode != 0 or not target.exists():
             raise SystemExit(f"screenshots: {name} failed: {done.stderr.strip()[-400:]}")
