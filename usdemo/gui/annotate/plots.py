@@ -93,7 +93,8 @@ class SignalPlots(pg.GraphicsLayoutWidget):
         self.force.getAxis("bottom").setStyle(showValues=False)
         self.pose.setLabel("bottom", "time (s)")
         self.force.getViewBox().sigXRangeChanged.connect(self._range_changed)
-        self.notice = pg.TextItem("", color="#a00000", anchor=(0.5, 0.5))
+        # In the view box's own pixels: the top-left corner of the force plot, whole.
+        self.notice = pg.TextItem("", color="#a00000", anchor=(0, 0))
         self.notice.setParentItem(self.force.vb)
 
     # -- the tab's side -------------------------------------------------------------------
@@ -107,7 +108,7 @@ class SignalPlots(pg.GraphicsLayoutWidget):
         for plot in (self.force, self.pose):
             plot.setLimits(xMin=-0.5, xMax=self._duration + 0.5)
         self.notice.setText("no " + " or ".join(missing) + " stream in this recording" if missing else "")
-        self.notice.setPos(0, 0)
+        self.notice.setPos(8, 4)
         self.force.setXRange(0.0, min(self.window_s, self._duration), padding=0)
         self._range_changed(None, self.visible_range())
 
