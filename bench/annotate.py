@@ -56,7 +56,10 @@ from usdemo.recording.frame_cache import DECODERS  # noqa: E402
 from usdemo.sim.record import SimulateConfig, simulate_recording  # noqa: E402
 from usdemo.study import Study  # noqa: E402
 
-GOAL_MS = 16.0
+# p95 goals for an arrow held at 30 steps/s and for random jumps, with one CPU-bound process
+# beside (the same ones bench/perf_report.py judges against)
+GOAL_MS = {"640x480": 8.0, "1920x1080": 16.0}
+GOAL_SCENARIOS = ("step @30 Hz", "random jump")
 SCENARIO_KEYS = {"step @30 Hz": "held", "step burst": "back_to_back", "label 1 (fsync)": "label", "random jump": "jump"}
 
 
@@ -195,7 +198,8 @@ def main() -> int:
 
     report = {"bench": "annotate", "machine": machine(), "busy": args.busy, "runs": []}
     busy = start_busy(args.busy)
-    print(f"\nkey -> frame painted, offscreen Qt, window 1600x1000, goal p95 <= {GOAL_MS:g} ms; "
+    print(f"\nkey -> frame painted, offscreen Qt, window 1600x1000, goal p95 (held, jumps) <= "
+          f"{', '.join(f'{v:g} ms at {k}' for k, v in GOAL_MS.items())}; "
           f"{args.busy} CPU-bound process(es) beside")
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     try:
@@ -237,7 +241,8 @@ def main() -> int:
                    "cache": {k: entry[k] for k in ("hits", "misses", "decoded")}}
             for name, rows in entry["rows"].items():
                 wall, cpu = np.asarray(rows).T
-                goal = "" if name == "random jump" else ("  ok" if np.percentile(wall, 95) <= GOAL_MS else "  over goal")
+                limit = GOAL_MS.get(size) if name in GOAL_SCENARIOS else None
+                goal = "" if limit is None else ("  ok" if np.percentile(wall, 95) <= limit else "  over goal")
                 print(f"  {name:16s} {figures(wall)}   {figures(cpu)}  n={len(rows)}{goal}")
                 run["scenarios"][SCENARIO_KEYS[name]] = scenario_row(rows)
             print(f"  cache: {entry['hits']} hits, {entry['misses']} misses, {entry['decoded']} decoded")

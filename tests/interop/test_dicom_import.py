@@ -1,5 +1,7 @@
 """DICOM cines into video-only recordings: pydicom's shipped example and cines made here."""
 
+import re
+
 import numpy as np
 import pydicom
 import pytest
@@ -44,7 +46,8 @@ def test_pydicom_example_cine_imports_as_rgb_without_identifiers(tmp_path, capsy
             assert key not in text
             value = str(ds.get(key, "") or "")
             if len(value) >= 3:
-                assert value not in text, key
+                # as a whole value: a short ID such as "204" may sit inside a timestamp by chance
+                assert not re.search(rf"(?<![0-9A-Za-z]){re.escape(value)}(?![0-9A-Za-z])", text), key
         assert rec.stream("video").attrs["PhotometricInterpretation"] == "YBR_FULL_422"
         assert any(e.kind == "warning" and e.detail.startswith("Burned In Annotation") for e in rec.events)
         fs = rec.frame_samples()
