@@ -8,6 +8,21 @@ from gui_helpers import small_rig, wait_running
 from usdemo.study import Study
 
 
+@pytest.fixture(autouse=True)
+def no_unanswered_dialogs(monkeypatch):
+    """A message box nobody answers would block the test until its timeout (offscreen, no
+    one sees it): it fails at once, saying which. A test that expects one patches it."""
+    from PySide6.QtWidgets import QMessageBox
+
+    def unexpected(kind):
+        def box(parent, title, text, *args, **kwargs):
+            raise AssertionError(f"unexpected {kind} dialog {title!r}: {text}")
+        return box
+
+    for kind in ("question", "warning", "critical", "information"):
+        monkeypatch.setattr(QMessageBox, kind, unexpected(kind))
+
+
 @pytest.fixture
 def study(tmp_path):
     return Study.open(tmp_path / "study")

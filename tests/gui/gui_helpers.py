@@ -18,6 +18,12 @@ def wait_running(qtbot, tab) -> None:
     assert tab.session.state == "running", tab.session.error
 
 
+def wait_ready(qtbot, tab, timeout=20_000) -> None:
+    """Until Record may be pressed with every device receiving, as a sonographer waits for
+    the lights (pressed earlier, the tab rightly asks whether to record without them)."""
+    qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled() and not tab.session.problems(), timeout=timeout)
+
+
 def wait_recording(qtbot, tab, timeout=30_000) -> None:
     qtbot.waitUntil(lambda: tab.session.recorder is not None and tab.session.recorder.state == "recording",
                     timeout=timeout)

@@ -2,7 +2,7 @@
 
 from PySide6.QtCore import Qt
 
-from gui_helpers import small_rig, wait_recording, wait_running
+from gui_helpers import wait_ready, small_rig, wait_recording, wait_running
 from usdemo.gui.main_window import MainWindow
 from usdemo.recording import Recording
 
@@ -36,7 +36,7 @@ def test_a_recording_goes_on_whatever_tab_is_shown(qtbot, study):
     window = open_window(qtbot, study)
     tab = window.acquire
     tab.panel.subject.setText("S04")
-    qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=10_000)
+    wait_ready(qtbot, tab, timeout=10_000)
     qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
     wait_recording(qtbot, tab)
     rec = tab.session.recorder

@@ -3,7 +3,7 @@
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QMessageBox
 
-from gui_helpers import small_rig, wait_recording, wait_running
+from gui_helpers import wait_ready, small_rig, wait_recording, wait_running
 from usdemo.gui.main_window import MainWindow
 from usdemo.recording import Recording
 from usdemo.sim.record import SimulateConfig, simulate_recording
@@ -21,7 +21,7 @@ def start_recording(qtbot, window, subject="S03"):
     tab = window.acquire
     wait_running(qtbot, tab)
     tab.panel.subject.setText(subject)
-    qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=10_000)
+    wait_ready(qtbot, tab, timeout=10_000)
     qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
     wait_recording(qtbot, tab)
     qtbot.waitUntil(lambda: tab.session.recorder.status().streams["ft"].written > 100, timeout=20_000)

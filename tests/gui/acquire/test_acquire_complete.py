@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-from gui_helpers import wait_recording, wait_stopped
+from gui_helpers import wait_ready, wait_recording, wait_stopped
 from usdemo.acquire.rig import simulated_config
 from usdemo.recording import Recording
 
@@ -34,7 +34,7 @@ def missing_in_span(rec, name) -> int:
 def test_full_size_rig_records_every_sample_while_previewing(qtbot, make_tab, capsys):
     tab = make_tab(simulated_config(video_size=(640, 480), video_fps=60.0, demonstration_s=60.0))
     tab.panel.subject.setText("S60")
-    qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=20_000)
+    wait_ready(qtbot, tab, timeout=20_000)
     shown_before = tab.video.frames_shown
     qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
     wait_recording(qtbot, tab)

@@ -2,7 +2,7 @@
 
 from PySide6.QtCore import Qt
 
-from gui_helpers import wait_recording, wait_stopped
+from gui_helpers import wait_ready, wait_recording, wait_stopped
 from usdemo.recording import Recording
 
 
@@ -14,7 +14,7 @@ def background(widget):
 def test_record_and_stop_through_the_buttons(qtbot, make_tab, study):
     tab = make_tab()
     panel = tab.panel
-    qtbot.waitUntil(lambda: panel.record_button.isEnabled(), timeout=10_000)
+    qtbot.waitUntil(lambda: panel.record_button.isEnabled() and not tab.session.problems(), timeout=10_000)
     assert not panel.stop_button.isEnabled()
     qtbot.keyClicks(panel.subject, "S07")
     qtbot.keyClicks(panel.operator, "sonographer A")
@@ -36,7 +36,7 @@ def test_record_and_stop_through_the_buttons(qtbot, make_tab, study):
     qtbot.waitUntil(lambda: panel.elapsed.text() != "00:00.0" and panel.size.text().endswith("MB"), timeout=5_000)
     qtbot.mouseClick(panel.stop_button, Qt.LeftButton)
     wait_stopped(qtbot, tab)
-    qtbot.waitUntil(lambda: panel.record_button.isEnabled(), timeout=5_000)
+    qtbot.waitUntil(lambda: panel.record_button.isEnabled() and not tab.session.problems(), timeout=5_000)
     assert panel.rec_label.text() == "NOT RECORDING" and not panel.subject.isReadOnly()
     assert "Last recording" in panel.last.text()
 
@@ -55,7 +55,7 @@ def test_record_and_stop_through_the_buttons(qtbot, make_tab, study):
 
 def test_an_empty_subject_is_refused_and_said_so(qtbot, make_tab, study):
     tab = make_tab()
-    qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=10_000)
+    wait_ready(qtbot, tab, timeout=10_000)
     tab.panel.subject.setText("   ")
     below = tab.devices.mapTo(tab, tab.devices.rect().topLeft()).y()
     qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
@@ -86,12 +86,12 @@ def test_the_next_recording_asks_for_its_subject(qtbot, make_tab, study):
     panel.subject.setText("S01")
     panel.operator.setText("sonographer A")
     panel.notes.setPlainText("left kidney")
-    qtbot.waitUntil(lambda: panel.record_button.isEnabled(), timeout=10_000)
+    qtbot.waitUntil(lambda: panel.record_button.isEnabled() and not tab.session.problems(), timeout=10_000)
     press_ctrl_r(qtbot, tab)
     wait_recording(qtbot, tab)
     qtbot.mouseClick(panel.stop_button, Qt.LeftButton)
     wait_stopped(qtbot, tab)
-    qtbot.waitUntil(lambda: panel.record_button.isEnabled(), timeout=5_000)
+    qtbot.waitUntil(lambda: panel.record_button.isEnabled() and not tab.session.problems(), timeout=5_000)
     # the form is ready for the next subject: the operator stays, the subject and notes go
     qtbot.waitUntil(lambda: panel.subject.text() == "", timeout=5_000)
     assert panel.notes.toPlainText() == "" and panel.operator.text() == "sonographer A"

@@ -2,7 +2,7 @@
 
 from PySide6.QtCore import Qt
 
-from gui_helpers import small_rig, wait_recording, wait_stopped
+from gui_helpers import wait_ready, small_rig, wait_recording, wait_stopped
 from usdemo.recording import Recording
 
 
@@ -15,7 +15,7 @@ def drag_roi(tab, x, y, w, h):
 
 def record_briefly(qtbot, tab, subject="S02"):
     tab.panel.subject.setText(subject)
-    qtbot.waitUntil(lambda: tab.panel.record_button.isEnabled(), timeout=10_000)
+    wait_ready(qtbot, tab, timeout=10_000)
     qtbot.mouseClick(tab.panel.record_button, Qt.LeftButton)
     wait_recording(qtbot, tab)
     qtbot.waitUntil(lambda: tab.session.recorder.status().streams["video"].written > 5, timeout=20_000)

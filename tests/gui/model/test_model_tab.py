@@ -158,7 +158,7 @@ def test_guide_view_overlays_equal_usdemo_guide(qtbot, study, tmp_path, capsys):
 
 
 def test_live_guidance_on_the_simulated_rig_while_recording(qtbot, study, make_tab):
-    from gui_helpers import wait_recording, wait_stopped
+    from gui_helpers import wait_ready, wait_recording, wait_stopped
 
     acquire = make_tab()
     tab = _tab(qtbot, study, acquire.session)
@@ -167,7 +167,7 @@ def test_live_guidance_on_the_simulated_rig_while_recording(qtbot, study, make_t
     view.controls.igtl.setChecked(True)
     view.controls.port.setValue(0)
     acquire.panel.subject.setText("SIM-09")
-    qtbot.waitUntil(lambda: acquire.panel.record_button.isEnabled(), timeout=20_000)
+    wait_ready(qtbot, acquire, timeout=20_000)
     qtbot.mouseClick(acquire.panel.record_button, Qt.LeftButton)
     wait_recording(qtbot, acquire)
     path = acquire.session.recorder.path
