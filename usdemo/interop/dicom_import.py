@@ -92,7 +92,8 @@ def _decoder_check(ds, path: Path) -> None:
     try:
         decoder = get_decoder(tsyntax)
     except NotImplementedError:
-        raise InteropError(f"{path}: its pixel data use {tsyntax.name}, which pydicom cannot decode") from None
+        raise InteropError(f"{path}: its pixel data use {tsyntax.name}, which pydicom cannot decode; "
+                           "export the cine from the scanner uncompressed or as JPEG baseline") from None
     if not decoder.is_available:
         family = next((k for k in sorted(_PACKAGES, key=len, reverse=True) if k.lower() in tsyntax.name.lower()), None)
         need = _PACKAGES.get(family) or ", ".join(decoder.missing_dependencies) or "a pydicom pixel data plugin"

@@ -206,17 +206,21 @@ class FrameDecoder:
         self._pool = ChunkPool(threads, name="usdemo-decode")
         self.threads = self._pool.threads
 
-    def _one(self, index: int) -> np.ndarray:
-        frame = None
+    def _read(self, index: int) -> np.ndarray:
+        """Frame ``index`` from its chunk directly, or through h5py when that cannot be done."""
         if self.codec is not None:
             try:
                 frame = read_chunk(self._ds, index, self.codec)
+                if frame is not None:
+                    return frame
             except ValueError:
                 raise
             except (OSError, KeyError, RuntimeError):
                 pass  # e.g. a chunk never written (fill value): let HDF5 say what is there
-        if frame is None:
-            frame = self._ds[index]
+        return self._ds[index]
+
+    def _one(self, index: int) -> np.ndarray:
+        frame = self._read(index)
         if self.bgrx:
             import cv2
 
@@ -225,16 +229,7 @@ class FrameDecoder:
         return frame
 
     def _one_into(self, index: int, out: np.ndarray) -> None:
-        frame = None
-        if self.codec is not None:
-            try:
-                frame = read_chunk(self._ds, index, self.codec)
-            except ValueError:
-                raise
-            except (OSError, KeyError, RuntimeError):
-                pass
-        if frame is None:
-            frame = self._ds[index]
+        frame = self._read(index)
         if out.shape[-1] == 4:
             import cv2
 
