@@ -40,6 +40,20 @@ def rig_config(rig_file: str | None = None, *, sim_subject: int = 1, sim_seed: i
                             seed=int(sim_seed), **simulation)
 
 
+def newest_observation(acq, last_t):
+    """The newest video frame after ``last_t`` with the pose and force nearest to it, as
+    ``(t_ns, image in the recorded ROI, quat, wrench)``; None while there is none yet."""
+    frame = acq.latest("video")
+    if frame is None or frame[0] == last_t or not {"imu", "ft"} <= set(acq.workers):
+        return None
+    t_frame, image = frame
+    quat = _nearest(acq.preview("imu"), t_frame)
+    wrench = _nearest(acq.preview("ft"), t_frame)
+    if quat is None or wrench is None:
+        return None
+    return t_frame, acq.roi.apply(image), quat, wrench
+
+
 def _nearest(window, t_ns: int):
     times, data = window
     if len(times) == 0:
@@ -81,21 +95,15 @@ def guide_live(guide: Guide, rig_cfg, sender=None, decisions: int | None = None,
                     break
                 if decisions is not None and len(made) >= decisions:
                     break
-                frame = acq.latest("video")
-                if frame is None or frame[0] == last_frame_t or not {"imu", "ft"} <= set(acq.workers):
+                seen = newest_observation(acq, last_frame_t)
+                if seen is None:
                     if not made and time.monotonic() - t0 > startup_timeout_s:
                         raise DeviceError(f"no frame, pose and force from {rig_cfg.name} within {startup_timeout_s:g} s: "
                                           "check the rig with `usdemo record --duration 5`")
                     wait.wait(0.005)
                     continue
-                t_frame, image = frame
-                quat = _nearest(acq.preview("imu"), t_frame)
-                wrench = _nearest(acq.preview("ft"), t_frame)
-                if quat is None or wrench is None:
-                    wait.wait(0.005)
-                    continue
-                last_frame_t = t_frame
-                d = guide.decide(acq.roi.apply(image), quat, wrench, frame=len(made))
+                last_frame_t, image, quat, wrench = seen
+                d = guide.decide(image, quat, wrench, frame=len(made))
                 made.append(d)
                 if sender is not None:
                     sender.send(d)

@@ -22,7 +22,7 @@ import numpy as np
 from usdemo.errors import ConfigError, DeviceError
 from usdemo.guide.decision import Decision, Guide, load_guide
 from usdemo.guide.geometry import Bound, geodesic_deg, offset_rotvec
-from usdemo.guide.live import LiveRun, _nearest
+from usdemo.guide.live import LiveRun, newest_observation
 from usdemo.jobs import Progress, should_stop
 from usdemo.quaternion import pose_angles
 
@@ -120,21 +120,14 @@ def guide_acquisition(guide: Guide, acquisition, sender=None, duration_s: float 
     last_t = None
     yield Progress("prepare", message="waiting for live frames")
     while not should_stop(stop) and (duration_s is None or time.monotonic() - t0 < duration_s):
-        frame = acquisition.latest("video")
-        if frame is None or frame[0] == last_t or not {"imu", "ft"} <= set(acquisition.workers):
+        seen = newest_observation(acquisition, last_t)
+        if seen is None:
             if not made and time.monotonic() - t0 > startup_timeout_s:
                 raise DeviceError(f"no frame, pose and force from the rig within {startup_timeout_s:g} s: "
                                   "check the devices in the Acquire tab")
             pace.wait(0.005)
             continue
-        t_frame, image = frame
-        quat = _nearest(acquisition.preview("imu"), t_frame)
-        wrench = _nearest(acquisition.preview("ft"), t_frame)
-        if quat is None or wrench is None:
-            pace.wait(0.005)
-            continue
-        last_t = t_frame
-        image = acquisition.roi.apply(image)
+        last_t, image, quat, wrench = seen
         d = guide.decide(image, quat, wrench, frame=len(made))
         made.append(d)
         if sender is not None:
