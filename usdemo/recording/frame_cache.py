@@ -306,8 +306,9 @@ class FrameCache:
                 return self._slot_of.pop(victim)
         raise RuntimeError("frame cache: every slot is protected")  # capacity > plan + 1 by construction
 
-    def _decode_in_process(self, indices: list[int]) -> None:
-        """Have the helper process decode several frames at once, in its threads."""
+    def _reserve(self, indices: list[int]) -> tuple[list[int], list[int]]:
+        """The frames of ``indices`` not cached yet, each with a slot taken for it (as many
+        as there are slots to take)."""
         with self._cond:
             indices = [i for i in indices if i not in self._slot_of]
             slots = []
@@ -316,7 +317,11 @@ class FrameCache:
                     slots.append(self._take_slot())
                 except RuntimeError:
                     break
-            indices = indices[:len(slots)]
+            return indices[:len(slots)], slots
+
+    def _decode_in_process(self, indices: list[int]) -> None:
+        """Have the helper process decode several frames at once, in its threads."""
+        indices, slots = self._reserve(indices)
         try:
             errors = self._process.decode_many(list(zip(indices, slots)))
         except ChildProcessError as exc:
@@ -342,15 +347,7 @@ class FrameCache:
 
     def _decode_chunks(self, indices: list[int]) -> None:
         """Decode several frames at once in the chunk decoder's threads."""
-        with self._cond:
-            indices = [i for i in indices if i not in self._slot_of]
-            slots = []
-            for _ in indices:
-                try:
-                    slots.append(self._take_slot())
-                except RuntimeError:
-                    break
-            indices = indices[:len(slots)]
+        indices, slots = self._reserve(indices)
         for (index, frame), slot in zip(self._chunks.decode(indices), slots):
             if isinstance(frame, BaseException):
                 with self._cond:
