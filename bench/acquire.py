@@ -65,9 +65,9 @@ def _thread_cpu_s(native_id: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def machine() -> dict:
-    """Where and when: the commit measured, cores and the load average now."""
-    root = Path(__file__).resolve().parents[1]
+def machine(root: Path | None = None) -> dict:
+    """Where and when: the commit measured (of ``root``, by default this checkout), cores and the load average now."""
+    root = Path(root) if root is not None else Path(__file__).resolve().parents[1]
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 check=True).stdout.strip()

@@ -24,10 +24,13 @@ through h5py), ``chunks`` (the chunk decoding threads in the GUI process itself)
 CPU-bound processes beside the benchmark (the issue's "one other CPU-bound process").
 ``--json FILE`` writes p50/p95 per scenario (held, back_to_back, label, jump) and size.
 With several decoders, ``--rounds`` (default 2) runs them in A B B A order and pools the
-steps, so a load that changes during the run weighs on each decoder alike.
+steps, so a load that changes during the run weighs on each decoder alike. ``--code DIR``
+measures another checkout's usdemo (a worktree of an older commit) with this same
+harness, for a before/after comparison.
 
     .venv/bin/python bench/annotate.py [--seconds-640 10] [--seconds-1080 5] [--dir DIR]
                                        [--decoder h5py-process,process] [--busy 1] [--json FILE]
+                                       [--code OTHER_CHECKOUT]
 """
 
 from __future__ import annotations
@@ -45,9 +48,22 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from PySide6.QtCore import QEvent, QObject, Qt  # noqa: E402
+
+def _code_root() -> Path:
+    """The checkout whose usdemo is measured: this one, or the one ``--code DIR`` names."""
+    for k, arg in enumerate(sys.argv):
+        if arg == "--code" and k + 1 < len(sys.argv):
+            return Path(sys.argv[k + 1]).resolve()
+        if arg.startswith("--code="):
+            return Path(arg.split("=", 1)[1]).resolve()
+    return Path(__file__).resolve().parents[1]
+
+
+CODE = _code_root()
+sys.path.insert(0, str(CODE))
+
+from PySide6.QtCore import QEvent, QEventLoop, QObject, Qt, QTimer  # noqa: E402
 from PySide6.QtGui import QKeyEvent  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
@@ -98,22 +114,30 @@ def press(app, tab, counter, key, modifiers=Qt.KeyboardModifier.NoModifier, repe
 
 
 def until_painted(app, tab, counter, action) -> tuple[float, float]:
-    """Run ``action``, then the event loop until the cursor's frame is painted: (wall ms, cpu ms)."""
+    """Run ``action``, then the event loop until the cursor's frame is painted: (wall ms, cpu ms).
+
+    Between events the loop sleeps, as the application's own event loop does while a
+    frame is being decoded (a loop that spun instead would take a core from the decoder).
+    """
     before = counter.paints
     c0, t0 = time.thread_time(), time.perf_counter()
     action()
+    app.processEvents()
     while not (tab.displayed == tab.session.cursor and counter.paints > before):
-        app.processEvents()
         if time.perf_counter() > t0 + 5.0:
             raise RuntimeError(f"frame {tab.session.cursor} was not shown within 5 s")
+        app.processEvents(QEventLoop.ProcessEventsFlag.WaitForMoreEvents)  # the wake-up timer bounds the wait
     return (time.perf_counter() - t0) * 1000.0, (time.thread_time() - c0) * 1000.0
 
 
 def idle(app, seconds: float) -> None:
-    end = time.perf_counter() + seconds
-    while time.perf_counter() < end:
-        app.processEvents()
-        time.sleep(0.001)
+    """Run the event loop for ``seconds``, asleep between events as the application is."""
+    loop, timer = QEventLoop(), QTimer()
+    timer.setTimerType(Qt.TimerType.PreciseTimer)
+    timer.setSingleShot(True)
+    timer.timeout.connect(loop.quit)
+    timer.start(max(int(round(seconds * 1000)), 0))
+    loop.exec()
 
 
 def figures(ms) -> str:
@@ -146,7 +170,7 @@ def bench_one(app, tab, counter, path: Path, rng) -> dict:
         labels.append(press(app, tab, counter, K.Key_1))
     results["label 1 (fsync)"] = labels
     jumps = []
-    for frame in rng.integers(0, n, 30):
+    for frame in rng.integers(0, n, 60):
         idle(app, 0.1)
         if int(frame) != tab.session.cursor:
             jumps.append(until_painted(app, tab, counter, lambda f=int(frame): tab.session.go_to(f)))
@@ -177,6 +201,9 @@ def main() -> int:
                         help="process, h5py-process, thread or chunks; several separated by commas are run in turn")
     parser.add_argument("--busy", type=int, default=0, help="CPU-bound processes to run beside (default 0)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    parser.add_argument("--code", type=Path, default=CODE,
+                        help="measure the usdemo package of this checkout (e.g. a git worktree of an older "
+                             "commit) with this benchmark; the JSON names its commit (default: this checkout)")
     parser.add_argument("--rounds", type=int, default=2,
                         help="rounds over every decoder and size, in A B B A order, pooled (default 2)")
     args = parser.parse_args()
@@ -193,10 +220,14 @@ def main() -> int:
         make_recording(study.recordings_dir, (1920, 1080), args.seconds_1080),
     ]
     app = QApplication.instance() or QApplication([])
+    wake = QTimer()  # an event at least every 100 ms, so no wait for one can hang
+    wake.start(100)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from acquire import machine
 
-    report = {"bench": "annotate", "machine": machine(), "busy": args.busy, "runs": []}
+    report = {"bench": "annotate", "machine": machine(), "code": machine(CODE), "busy": args.busy, "runs": []}
+    print(f"measuring the usdemo of {CODE} (commit {report['code']['commit'][:10]}"
+          f"{', with uncommitted changes' if report['code']['dirty'] else ''})")
     busy = start_busy(args.busy)
     print(f"\nkey -> frame painted, offscreen Qt, window 1600x1000, goal p95 (held, jumps) <= "
           f"{', '.join(f'{v:g} ms at {k}' for k, v in GOAL_MS.items())}; "

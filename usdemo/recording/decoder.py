@@ -16,6 +16,14 @@ comparison.
 
 The pool of slots works without a process too (plain memory), which the frame cache
 uses while the process starts, or if it cannot start.
+
+The process runs at a lower priority (``DECODER_NICE``): most of what it does is decode
+ahead, and on two cores shared with other work that must not take the core the GUI
+thread paints on (bench/annotate.py, random jumps with one CPU-bound process beside).
+While the GUI waits for a frame it is not running, so the process then has a core to
+itself. It also keeps freed memory for the next frame instead of returning it to the
+system (``MALLOC_MMAP_THRESHOLD_``, glibc): lz4 hands back each frame in a new buffer,
+and faulting in a fresh 6 MB buffer per 1080p frame took longer than decompressing it.
 """
 
 from __future__ import annotations
@@ -37,6 +45,9 @@ import usdemo
 from usdemo.errors import UsdemoError
 
 CALL_TIMEOUT_S = 30.0  # a decode takes milliseconds: this long means the process hangs
+DECODER_NICE = 10  # below the GUI (see the module doc)
+# glibc: buffers up to 64 MiB (a 4K RGB frame is 24 MiB) come from the heap and are reused
+MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TRIM_THRESHOLD_": str(256 << 20)}
 
 
 class SharedFrames(np.ndarray):
@@ -112,7 +123,7 @@ class DecoderProcess:
     """
 
     def __init__(self, path: str, shm: shared_memory.SharedMemory, pool_shape: tuple[int, ...], h5py: bool = False):
-        env = dict(os.environ)
+        env = {**MALLOC_ENV, **os.environ}  # a setting of the user's own wins
         package_root = str(Path(usdemo.__file__).resolve().parents[1])
         env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         self._child = subprocess.Popen(
@@ -259,6 +270,10 @@ def _serve(requests, replies) -> None:
 
 def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl+C in a terminal is the parent's to handle
+    try:
+        os.nice(DECODER_NICE)
+    except (AttributeError, OSError):
+        pass  # no os.nice (Windows), or not allowed: decode at the GUI's priority
     replies = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print must not corrupt the replies
     _serve(sys.stdin.buffer, replies)

@@ -16,6 +16,12 @@ not touch the file.
 
 No Qt here: the worker announces results through plain callbacks, called in the
 worker thread; the tab turns them into queued Qt signals.
+
+A frame the cursor landed on that was not cached (a jump) is decoded first and alone;
+then, with ``prefetch_after_shown``, the worker waits (at most ``shown_wait_s``) until
+the caller says with :meth:`shown` that it is on screen before decoding ahead: on two
+cores, decoding the next frames while the GUI thread paints this one slowed that paint
+by several milliseconds (measured with one other CPU-bound process running).
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from usdemo.recording.decoder import DecoderProcess, make_pool, read_frame_into
 DEFAULT_BUDGET_BYTES = 256 * 1024 * 1024
 DECODERS = ("process", "h5py-process", "thread", "chunks")
 MAX_AHEAD, MAX_BEHIND = 64, 16
+SHOWN_WAIT_S = 0.05  # the longest the prefetch waits for a jumped-to frame to be painted
 # A window of samples is thinned to about this many per stream (a zoomed-out view of
 # an hour of 1 kHz force would otherwise read 86 MB to draw a thousand pixels).
 MAX_WINDOW_SAMPLES = 20_000
@@ -108,7 +115,8 @@ class FrameCache:
     threads of this process, no helper). The cache owns the recording and closes it.
     """
 
-    def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None, decoder: str = "h5py-process"):
+    def __init__(self, recording, budget_bytes: int = DEFAULT_BUDGET_BYTES, on_frame=None, on_window=None, on_error=None,
+                 decoder: str = "h5py-process", prefetch_after_shown: bool = False, shown_wait_s: float = SHOWN_WAIT_S):
         if decoder not in DECODERS:
             raise ValueError(f"decoder must be one of {', '.join(DECODERS)}, not {decoder!r}")
         self._rec = recording
@@ -149,6 +157,9 @@ class FrameCache:
         self._window: tuple[float, float] | None = None
         self._protected: frozenset[int] = frozenset()
         self._pinned: int | None = None
+        self._prefetch_after_shown = bool(prefetch_after_shown)
+        self._shown_wait_s = float(shown_wait_s)
+        self._shown: int | None = None
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="usdemo-frame-cache", daemon=True)
         self._thread.start()
@@ -204,6 +215,13 @@ class FrameCache:
             self._target = (index, direction)
             self._generation += 1
             self._cond.notify_all()
+
+    def shown(self, index: int) -> None:
+        """Frame ``index`` is on screen (with ``prefetch_after_shown``, decoding ahead may go on)."""
+        with self._cond:
+            if self._shown != index:
+                self._shown = int(index)
+                self._cond.notify_all()
 
     def request_window(self, t0: float, t1: float) -> None:
         """Read the plotted streams between recording times ``t0`` and ``t1`` (s)."""
@@ -271,6 +289,10 @@ class FrameCache:
             if todo and todo[0] == index:
                 self._decode(index)  # the frame on screen before anything else
                 todo = todo[1:]
+                if self._prefetch_after_shown:
+                    with self._cond:  # let it be painted before decoding competes with that
+                        self._cond.wait_for(lambda: self._shown == index or self._stopping
+                                            or self._generation != generation, self._shown_wait_s)
             if window is not None:
                 self._read_window(*window)
             batch = self._batch

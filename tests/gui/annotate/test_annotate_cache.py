@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
 import numpy as np
+from PySide6.QtCore import QPoint
 import pytest
 
 from usdemo.annotate import ABSENT, BAD, GOOD
@@ -150,3 +152,104 @@ def test_plots_read_only_the_window_around_the_cursor(qtbot, numbered):
         assert all(line.value() == 2.5 for line in plots.lines)
     finally:
         cache.close()
+
+
+def test_after_a_jump_the_prefetch_waits_until_the_frame_is_on_screen(numbered):
+    # The frame jumped to is decoded alone; decoding ahead would compete with painting it.
+    cache = FrameCache(Recording.open(numbered), budget_bytes=40 * 24 * 32 * 3, decoder="thread",
+                       prefetch_after_shown=True, shown_wait_s=120.0)
+    try:
+        cache.request(50)
+        assert cache.wait_for(50)
+        assert not any(cache.has(i) for i in (49, 51, 52))  # the worker waits for shown()
+        cache.shown(50)
+        assert cache.wait_for(50 + cache.ahead) and cache.wait_for(50 - cache.behind)
+    finally:
+        cache.close()
+    patient = FrameCache(Recording.open(numbered), budget_bytes=40 * 24 * 32 * 3, decoder="thread",
+                         prefetch_after_shown=True, shown_wait_s=0.05)
+    try:  # nobody says it is shown (a hidden tab): the prefetch goes on after the wait
+        patient.request(50)
+        assert patient.wait_for(50 + patient.ahead, timeout=30)
+    finally:
+        patient.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="process priorities are a POSIX call")
+def test_the_decoder_process_runs_below_the_gui(numbered):
+    cache = FrameCache(Recording.open(numbered), budget_bytes=40 * 24 * 32 * 3)
+    try:
+        assert cache.wait_for_process(timeout=60), "the decoder process did not start"
+        child = cache._process._child.pid
+        assert os.getpriority(os.PRIO_PROCESS, child) > os.getpriority(os.PRIO_PROCESS, 0)
+    finally:
+        cache.close()
+
+
+def test_plots_fit_y_to_the_samples_in_view_and_keep_it_while_the_cursor_moves(qtbot, numbered):
+    from usdemo.gui.annotate.plots import SignalPlots
+
+    plots = SignalPlots(window_s=1.0)
+    qtbot.addWidget(plots)
+    cache = FrameCache(Recording.open(numbered), decoder="thread")
+    windows = []
+    cache.on_window = windows.append
+    plots.window_wanted.connect(cache.request_window)
+    try:
+        plots.reset(3.0, missing=[])
+        qtbot.waitUntil(lambda: bool(windows))
+        plots.set_window(windows[-1])
+        # force in view (0-1 s): Fx = t, Fy = -t, Fz = 5 + t, so y spans -1 .. 6 N
+        lo, hi = plots.force.getViewBox().viewRange()[1]
+        assert lo == pytest.approx(-1.0, abs=0.2) and hi == pytest.approx(6.0, abs=0.2)
+        for t in (0.2, 0.5, 0.9):  # moving the cursor on the page leaves y as it is
+            plots.set_cursor(t)
+            assert plots.force.getViewBox().viewRange()[1] == pytest.approx([lo, hi])
+        plots.set_cursor(2.5)  # the next page: y follows what is in view there
+        qtbot.waitUntil(lambda: len(windows) >= 2)
+        plots.set_window(windows[-1])
+        x0, x1 = plots.visible_range()
+        lo, hi = plots.force.getViewBox().viewRange()[1]
+        assert lo == pytest.approx(-min(x1, 3.0), abs=0.3) and hi == pytest.approx(5 + min(x1, 3.0), abs=0.3)
+        pose_lo, pose_hi = plots.pose.getViewBox().viewRange()[1]
+        assert pose_lo < -5 and pose_hi > 5  # roll swings +-10 degrees
+    finally:
+        cache.close()
+
+
+def test_timeline_repaints_only_the_strips_under_the_old_and_new_cursor(qtbot):
+    from PySide6.QtCore import QEvent, QObject
+    from PySide6.QtWidgets import QApplication
+
+    from usdemo.gui.annotate.timeline import LabelTimeline
+
+    class Paints(QObject):
+        def __init__(self):
+            super().__init__()
+            self.regions = []
+
+        def eventFilter(self, obj, event):
+            if event.type() == QEvent.Type.Paint:
+                self.regions.append(event.region())
+            return False
+
+    timeline = LabelTimeline()
+    qtbot.addWidget(timeline)
+    timeline.resize(600, 40)
+    timeline.set_lanes([("alice", np.full(100, ABSENT, dtype=np.int8), False)])
+    timeline.set_cursor(10)
+    paints = Paints()
+    timeline.installEventFilter(paints)
+    timeline.show()
+    qtbot.waitUntil(lambda: bool(paints.regions))  # the first paint: all of it
+    QApplication.processEvents()  # anything else the window had posted
+    paints.regions.clear()
+    timeline.set_cursor(70)
+    qtbot.waitUntil(lambda: bool(paints.regions))
+    region = paints.regions[0]
+    old_x, new_x = (int(round(timeline._x_of(f + 0.5))) for f in (10, 70))
+    y = timeline.height() // 2
+    for x in (old_x - 1, old_x + 1, new_x - 1, new_x + 1):  # the 2 px lines, whole
+        assert region.contains(QPoint(x, y))
+    assert not region.contains(QPoint((old_x + new_x) // 2, y))  # not the lane between them
+    assert sum(r.width() for r in region) <= 20

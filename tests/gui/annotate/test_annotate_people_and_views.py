@@ -153,7 +153,7 @@ def test_a_new_recording_shows_its_first_frame_straight_away(qtbot, study, sims)
     tab.recording_added(str(path))
     qtbot.waitUntil(lambda: tab.displayed == 0, timeout=10_000)
     assert tab.recording_box.count() == 1 and "no recordings yet" not in tab.message_label.text()
-    assert "frame 1</b> / 61" in tab.frame_info.text()  # people count from 1
+    assert tab.frame_number.text() == "frame 1" and tab.frame_time.text().startswith("/ 61 ")  # people count from 1
     tab.shutdown()
 
 

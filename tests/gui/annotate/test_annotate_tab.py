@@ -262,3 +262,36 @@ def test_review_mode_picks_up_labels_others_enter_meanwhile(qtbot, make_annotate
     assert tab.review.names == ["alice", "bob"]
     assert [(d.start, d.stop, d.reason) for d in tab.review.disagreements] == [(0, 1, "tie")]
     assert "bob" in tab.timeline.lane_titles()
+
+
+def test_a_step_repaints_without_laying_out_the_tab_again(qtbot, make_annotate):
+    # The frame number and time change at every step; were their sizes free, each step
+    # would re-lay out the whole tab before the frame shows.
+    from PySide6.QtCore import QObject
+
+    class Layouts(QObject):
+        def __init__(self):
+            super().__init__()
+            self.requests = 0
+
+        def eventFilter(self, obj, event):
+            if event.type() == QEvent.Type.LayoutRequest:
+                self.requests += 1
+            return False
+
+    tab = make_annotate()
+    qtbot.waitUntil(lambda: tab.plots.loaded_range() is not None)  # the plots' samples are in
+    for frame in (1, 2, 3):  # the first steps settle the window, once (focus, first paints)
+        key(tab, K.Key_Right, repeat=frame > 1)
+        qtbot.waitUntil(lambda f=frame: tab.displayed == f)
+        QApplication.processEvents()
+    layouts = Layouts()
+    QApplication.instance().installEventFilter(layouts)
+    try:
+        for frame in range(4, 30):
+            key(tab, K.Key_Right, repeat=True)
+            qtbot.waitUntil(lambda f=frame: tab.displayed == f)
+            QApplication.processEvents()  # each step's events delivered before the next
+    finally:
+        QApplication.instance().removeEventFilter(layouts)
+    assert tab.frame_number.text() == "frame 30" and layouts.requests == 0

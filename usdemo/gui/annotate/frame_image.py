@@ -1,4 +1,5 @@
-"""An ImageItem that paints B, G, R, X frames as Qt's own RGB32 images, without converting.
+"""An ImageItem that paints B, G, R, X frames as Qt's own RGB32 images, without converting,
+and says when it has painted one.
 
 pyqtgraph hands an (H, W, 3) uint8 frame to Qt as a ``Format_RGB888`` QImage, and the
 raster paint engine converts such an image to its native 32-bit layout on every paint:
@@ -23,6 +24,12 @@ class FrameImageItem(pg.ImageItem):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._bgrx = False
+        self.on_painted = None  # called after each paint of the frame (the frame cache waits for it)
+
+    def paint(self, painter, *args) -> None:
+        super().paint(painter, *args)
+        if self.on_painted is not None:
+            self.on_painted()
 
     def set_frame(self, frame: np.ndarray) -> None:
         """Show ``frame``: (H, W, 3) RGB, or (H, W, 4) B, G, R, X (see the module doc)."""

@@ -69,19 +69,34 @@ def setup_ui(tab) -> None:
     for widget in (tab.review_box, QLabel("Speed"), tab.speed_box, tab.play_button):
         bar.addWidget(widget)
 
-    # Fixed widths: a label whose text changes at every step must not re-lay out the tab.
-    tab.frame_info = QLabel("")
-    tab.frame_info.setStyleSheet("font-size: 15px;")
-    tab.frame_info.setFixedWidth(260)
-    tab.badge = QLabel("")
-    tab.badge.setFixedWidth(230)
+    # Fixed sizes: a label whose text changes at every step must not re-lay out the tab
+    # (Qt skips the layout pass only for a widget fixed in both width and height), and
+    # plain text: a rich-text label lays out a document and is painted twice per change.
+    tab.frame_number = QLabel("frame 9999999")  # as wide as the longest text it will show
+    tab.frame_number.setStyleSheet("font-size: 15px; font-weight: bold;")
+    tab.frame_time = QLabel("/ 9999999  ·  99999.99 s")
+    tab.frame_time.setStyleSheet("font-size: 15px;")
+    for label in (tab.frame_number, tab.frame_time):
+        label.setTextFormat(Qt.TextFormat.PlainText)
+        label.setFixedSize(label.sizeHint())
+        label.setText("")
+    tab.frame_number.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)  # beside the time
+    tab.badge = QLabel("not labelled")
+    tab.badge.setTextFormat(Qt.TextFormat.PlainText)
     tab.badge.setAlignment(Qt.AlignmentFlag.AlignCenter)
+    tab.badge.setStyleSheet("QLabel { font-weight: bold; padding: 3px 10px; }")
+    tab.badge.setFixedSize(230, tab.badge.sizeHint().height())
+    tab.badge.setStyleSheet("")
+    tab.badge.setText("")
     tab.detail = QLabel("")
+    tab.detail.setTextFormat(Qt.TextFormat.PlainText)
+    tab.detail.setFixedHeight(tab.detail.sizeHint().height())
     # Ignored: a long selection or vote line must not widen the left side (the review panel
     # at the right would shrink each time a row is picked).
     tab.detail.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
     head = QHBoxLayout()
-    head.addWidget(tab.frame_info)
+    head.addWidget(tab.frame_number)
+    head.addWidget(tab.frame_time)
     head.addWidget(tab.detail, 1)
     head.addWidget(tab.badge)
 

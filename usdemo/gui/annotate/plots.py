@@ -11,6 +11,12 @@ are read (by the frame cache's worker, off the GUI thread), with some margin eit
 side, and a new window is asked for only when the view leaves what was read, so a long
 recording never has to fit in memory. The cursor is an InfiniteLine in each plot;
 dragging it moves the tab's cursor.
+
+The y axes fit the samples in view, but not through pyqtgraph's auto-range: with it on,
+every move of a cursor line (an item in the view) marks the whole view box for an
+auto-range pass and a full repaint, axes included, about 1.5 ms of each step. The plots
+fit y themselves, only when the samples or the x range change; a step then repaints
+only the strips under the old and the new cursor line.
 """
 
 from __future__ import annotations
@@ -74,8 +80,7 @@ class SignalPlots(pg.GraphicsLayoutWidget):
             plot.setMouseEnabled(x=True, y=False)
             plot.setClipToView(True)
             plot.setDownsampling(auto=True, mode="peak")
-            plot.enableAutoRange(axis="y")
-            plot.setAutoVisible(y=True)
+            plot.disableAutoRange()  # y is fitted by _fit_y (see the module doc)
             for axis in ("left", "bottom"):
                 plot.getAxis(axis).setPen(AXIS_PEN)
                 plot.getAxis(axis).setTextPen(AXIS_PEN)
@@ -150,6 +155,7 @@ class SignalPlots(pg.GraphicsLayoutWidget):
                 curve.setData(t, values[:, k] if len(t) else [])
         self._loaded = (window.t0, window.t1)
         self._asked = None
+        self._fit_y()
 
     def visible_range(self) -> tuple[float, float]:
         x0, x1 = self.force.getViewBox().viewRange()[0]
@@ -159,7 +165,28 @@ class SignalPlots(pg.GraphicsLayoutWidget):
         return self._loaded
 
     # -- internals -----------------------------------------------------------------------
+    def _fit_y(self) -> None:
+        """Fit each plot's y range to its samples inside the visible x range (2 % margin)."""
+        x0, x1 = self.visible_range()
+        for plot, name in ((self.force, "ft"), (self.pose, "imu")):
+            lo, hi = np.inf, -np.inf
+            for curve in self.curves[name]:
+                t, y = curve.getOriginalDataset()
+                if t is None or len(t) == 0:
+                    continue
+                i, j = np.searchsorted(t, (x0, x1))
+                # one sample beyond each edge: the line drawn to it crosses the view too
+                seen = y[max(i - 1, 0):min(j + 1, len(y))]
+                seen = seen[np.isfinite(seen)]
+                if seen.size:
+                    lo, hi = min(lo, float(seen.min())), max(hi, float(seen.max()))
+            if not np.isfinite(lo):
+                continue
+            pad = max(hi - lo, 1e-6) * 0.02
+            plot.setYRange(lo - pad, hi + pad, padding=0)
+
     def _range_changed(self, _vb, rng) -> None:
+        self._fit_y()
         x0, x1 = max(rng[0], 0.0), min(rng[1], self._duration)
         covered = self._loaded is not None and self._loaded[0] <= x0 and x1 <= self._loaded[1]
         if covered:

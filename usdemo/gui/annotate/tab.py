@@ -67,6 +67,7 @@ class AnnotateTab(PeopleMixin, QWidget):
         self.player = Player(self)
         self.keys = KeyHandler(self)
         setup_ui(self)
+        self.image.on_painted = self._painted
         self._review_timer = QTimer(self)
         self._review_timer.setInterval(REVIEW_POLL_MS)
         self._review_timer.timeout.connect(self._poll_review)
@@ -228,6 +229,7 @@ class AnnotateTab(PeopleMixin, QWidget):
         self.cache = FrameCache(
             rec, **({"budget_bytes": self._budget} if self._budget else {}), decoder=self._decoder,
             on_frame=bridge.frame_ready.emit, on_window=bridge.window_ready.emit, on_error=bridge.failed.emit,
+            prefetch_after_shown=True,  # the image item says when a frame is painted
         )  # fmt: skip
         h, w = rec.frame_shape
         self.image.setImage(np.zeros((h, w, 3), dtype=np.uint8), autoLevels=False)
@@ -318,6 +320,10 @@ class AnnotateTab(PeopleMixin, QWidget):
         self.frame_shown.emit(frame)
         return True
 
+    def _painted(self) -> None:
+        if self.cache is not None and self.displayed is not None:
+            self.cache.shown(self.displayed)  # decoding ahead may go on now
+
     def _frame_ready(self, frame: int) -> None:
         if self.cache is not None and frame == self._wanted and self.displayed != frame:
             self._put_frame(frame)
@@ -337,7 +343,8 @@ class AnnotateTab(PeopleMixin, QWidget):
 
     def _describe(self, frame: int) -> None:
         n = self.ref.n_frames  # people count frames from 1; files and the core from 0
-        self.frame_info.setText(f"<b>frame {frame + 1}</b> / {n} &nbsp;·&nbsp; {self.frame_t[frame]:.2f} s &nbsp;&nbsp;")
+        self.frame_number.setText(f"frame {frame + 1}")
+        self.frame_time.setText(f"/ {n}  ·  {self.frame_t[frame]:.2f} s")
         if self.labels is None:
             value, who = ABSENT, ""
         elif self.review is not None:

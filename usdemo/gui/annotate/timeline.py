@@ -103,8 +103,12 @@ class LabelTimeline(QWidget):
 
     def set_cursor(self, frame: int) -> None:
         if frame != self._cursor:
-            self._cursor = frame
-            self.update()
+            # Only the strips under the old and the new cursor line are repainted: the
+            # lanes' images are stretched at every paint of what is dirty.
+            old, self._cursor = self._cursor, frame
+            for f in (old, frame):
+                x = int(round(self._x_of(f + 0.5)))
+                self.update(x - 3, 0, 7, self.height())
 
     def set_selection(self, selection: tuple[int, int] | None) -> None:
         self._selection = selection
