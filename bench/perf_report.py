@@ -5,7 +5,9 @@
 Reads what bench/acquire.py and bench/annotate.py wrote with ``--json``:
 ``acquire-replay-*.json`` (replay-card recordings, serial against parallel writer),
 ``acquire-paper.json`` (the paper's rates with clock faults: live against re-timed
-timestamps) and ``annotate.json`` (step latencies per decoder), and replaces the text
+timestamps), ``annotate.json`` (step latencies per decoder) and, if there,
+``annotate-before.json`` (the same benchmark run with ``--code`` on an older checkout,
+compared step for step), and replaces the text
 between the ``perf-report`` markers. Every figure and every comparison sentence is
 computed here from those files; each table names the commit and the load average of
 its run.
@@ -24,6 +26,19 @@ ROOT = Path(__file__).resolve().parents[1]
 START, END = "<!-- perf-report:start -->", "<!-- perf-report:end -->"
 TARGET_P99_MS = 0.5
 ANNOTATE_GOAL_MS = {"640x480": 8.0, "1920x1080": 16.0}
+
+
+def default_decoder() -> str:
+    """The decoder of the Annotate tab as the application opens it (read from the code, not assumed)."""
+    import inspect
+    import os
+    import sys
+
+    os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    sys.path.insert(0, str(ROOT))
+    from usdemo.gui.annotate.tab import AnnotateTab
+
+    return inspect.signature(AnnotateTab.__init__).parameters["decoder"].default
 
 
 def _run_line(report: dict) -> str:
@@ -106,39 +121,100 @@ def timestamps_section(report: dict) -> list[str]:
     return out
 
 
-def annotate_section(report: dict) -> list[str]:
-    out = ["### Annotation steps (`bench/annotate.py --json`)", "",
-           f"Key press to frame painted, offscreen Qt, {report['busy']} CPU-bound process(es) running beside; "
-           "decoders compared in the same run, in rounds of A B B A order with the steps pooled: `h5py-process` "
-           "(the default: a helper process decoding through h5py, one RGB frame at a time), `process` "
-           "(the helper process reading chunks directly and decompressing a batch in parallel threads, into "
-           "Qt's RGB32 layout) and, where run, `chunks` (those threads in the GUI process itself).", "",
-           _run_line(report) + ".", "",
-           "| size | decoder | held 30/s p50 / p95 | back to back p50 / p95 | label p50 / p95 | random jump p50 / p95 | goal p95 |",
-           "|---|---|---|---|---|---|---:|"]
+DECODER_WORDS = {
+    "h5py-process": "a helper process decoding through h5py, one RGB frame at a time",
+    "process": "the helper process reading chunks directly and decompressing a batch in parallel threads, "
+               "into Qt's RGB32 layout",
+    "chunks": "those threads in the GUI process itself",
+    "thread": "a thread of the GUI process, through h5py",
+}
+ANNOTATE_KEYS = (("held", "arrow held"), ("jump", "random jumps"))
+
+
+def _code_line(report: dict) -> str:
+    """Which usdemo was measured, when the benchmark ran on another checkout's (``--code``)."""
+    code = report.get("code", report["machine"])
+    if code["commit"] == report["machine"]["commit"] and code.get("dirty") == report["machine"].get("dirty"):
+        return ""
+    dirty = " with uncommitted changes" if code.get("dirty") else ""
+    return f", measuring the usdemo of commit `{code['commit'][:10]}`{dirty} with this benchmark"
+
+
+def _annotate_table(report: dict) -> list[str]:
+    out = ["| size | decoder | held 30/s p50 / p95 | back to back p50 / p95 | label p50 / p95 | random jump p50 / p95 "
+           "| GUI-thread CPU held p50 | goal p95 |",
+           "|---|---|---|---|---|---|---:|---:|"]
     for r in report["runs"]:
         sc = r["scenarios"]
         cells = " | ".join(f"{sc[k]['p50_ms']:.1f} / {sc[k]['p95_ms']:.1f}" for k in ("held", "back_to_back", "label", "jump"))
-        out.append(f"| {r['size']} | {r['decoder']} | {cells} | {ANNOTATE_GOAL_MS.get(r['size'], 16.0):g} ms |")
+        out.append(f"| {r['size']} | {r['decoder']} | {cells} | {sc['held']['cpu_p50_ms']:.1f} ms "
+                   f"| {ANNOTATE_GOAL_MS.get(r['size'], 16.0):g} ms |")
+    return out
+
+
+# Steps close in time share the machine's load of that moment, so they are not independent:
+# the tests compare medians of blocks of consecutive steps (about a second of each), not steps.
+BLOCK_STEPS = {"held": 30, "jump": 10}
+
+
+def _block_medians(x, k: int) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x) // k
+    return np.median(x[:n * k].reshape(n, k), axis=1) if n else x
+
+
+def _differ(a, b, key: str) -> str:
+    """How the steps ``a`` compare with ``b``: a two-sided Mann-Whitney U test at 5 % on block medians."""
+    k = BLOCK_STEPS[key]
+    ba, bb = _block_medians(a, k), _block_medians(b, k)
+    u = stats.mannwhitneyu(ba, bb, alternative="two-sided")
+    verdict = ("do not differ significantly" if u.pvalue >= 0.05
+               else "are shorter" if np.median(ba) < np.median(bb) else "are longer")
+    return (f"{verdict} (Mann-Whitney U on medians of blocks of {k} consecutive steps, "
+            f"n = {len(ba)} and {len(bb)}, p = {u.pvalue:.2g})")
+
+
+def annotate_section(report: dict, before: dict | None = None, default_decoder: str = "h5py-process") -> list[str]:
+    decoders = list(dict.fromkeys(r["decoder"] for r in report["runs"]))
+    words = "; ".join(f"`{d}`{' (the default)' if d == default_decoder else ''}: {DECODER_WORDS.get(d, d)}" for d in decoders)
+    out = ["### Annotation steps (`bench/annotate.py --json`)", "",
+           f"Key press to frame painted, offscreen Qt, {report['busy']} CPU-bound process(es) running beside; "
+           "between events the benchmark sleeps in Qt's event loop, as the application does. Decoders compared "
+           f"in the same run, in rounds of A B B A order with the steps pooled ({words}).", "",
+           _run_line(report) + f"{_code_line(report)}.", ""]
+    out += _annotate_table(report)
     out.append("")
     by = {(r["size"], r["decoder"]): r for r in report["runs"]}
-    for size in ANNOTATE_GOAL_MS:
-        new = by.get((size, "process"))
-        if new is None:
+    for size, goal in ANNOTATE_GOAL_MS.items():
+        for key, title in ANNOTATE_KEYS:
+            parts = []
+            for d in decoders:
+                r = by.get((size, d))
+                if r is not None:
+                    p95 = r["scenarios"][key]["p95_ms"]
+                    parts.append(f"{p95:.1f} ms with `{d}` ({'within' if p95 <= goal else 'over'} the goal)")
+            if parts:
+                out.append(f"- {size}, {title}, goal p95 <= {goal:g} ms: " + ", ".join(parts) + ".")
+    if before is None:
+        return out
+    bby = {(r["size"], r["decoder"]): r for r in before["runs"]}
+    code = before.get("code", before["machine"])["commit"][:10]
+    out += ["", f"The same benchmark on the code before (commit `{code}`, `bench/annotate.py --code`), run just before "
+            "on the same machine and recordings:", "", _run_line(before) + f"{_code_line(before)}.", ""]
+    out += _annotate_table(before)
+    out.append("")
+    for (size, d), r in by.items():
+        old = bby.get((size, d))
+        if old is None:
             continue
-        goal = ANNOTATE_GOAL_MS[size]
-        for key, title in (("held", "arrow held"), ("jump", "random jumps")):
-            p95 = new["scenarios"][key]["p95_ms"]
-            line = f"- {size}, {title}: p95 {p95:.1f} ms with `process` ({'within' if p95 <= goal else 'over'} the {goal:g} ms goal)"
-            old = by.get((size, "h5py-process"))
-            if old is not None:
-                a, b = new["scenarios"][key]["wall_ms"], old["scenarios"][key]["wall_ms"]
-                u = stats.mannwhitneyu(a, b, alternative="two-sided")
-                faster = "shorter" if np.median(a) < np.median(b) else "longer"
-                verdict = (f"`process` steps are {faster} (median {np.median(a):.1f} against {np.median(b):.1f} ms)"
-                           if u.pvalue < 0.05 else "the step times do not differ significantly")
-                line += (f", against {old['scenarios'][key]['p95_ms']:.1f} ms with `h5py-process`; {verdict} "
-                         f"(Mann-Whitney U, n = {len(a)} and {len(b)}, p = {u.pvalue:.2g})")
+        for key, title in ANNOTATE_KEYS:
+            a, b = r["scenarios"][key]["wall_ms"], old["scenarios"][key]["wall_ms"]
+            line = (f"- {size}, `{d}`, {title}: p95 {old['scenarios'][key]['p95_ms']:.1f} -> "
+                    f"{r['scenarios'][key]['p95_ms']:.1f} ms, median {np.median(b):.1f} -> {np.median(a):.1f} ms; "
+                    f"the steps after the change {_differ(a, b, key)}")
+            if key == "held":
+                line += (f"; GUI-thread CPU per held step p50 {old['scenarios']['held']['cpu_p50_ms']:.1f} -> "
+                         f"{r['scenarios']['held']['cpu_p50_ms']:.1f} ms")
             out.append(line + ".")
     return out
 
@@ -158,7 +234,10 @@ def main() -> int:
         lines += timestamps_section(json.loads(paper.read_text())) + [""]
     annotate = args.results / "annotate.json"
     if annotate.exists():
-        lines += annotate_section(json.loads(annotate.read_text())) + [""]
+        before = args.results / "annotate-before.json"
+        lines += annotate_section(json.loads(annotate.read_text()),
+                                  json.loads(before.read_text()) if before.exists() else None,
+                                  default_decoder()) + [""]
     lines.append(END)
     text = args.doc.read_text(encoding="utf-8")
     block = "\n".join(lines)
