@@ -71,8 +71,9 @@ def machine(root: Path | None = None) -> dict:
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 check=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True).stdout.strip())
+        # results files the benchmarks themselves write are not code: they do not make it dirty
+        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
+                                     "--", ".", ":!bench/results"], capture_output=True, text=True).stdout.strip())
     except (OSError, subprocess.CalledProcessError):
         commit, dirty = "unknown", True
     return {"commit": commit, "dirty": dirty, "cores": os.cpu_count(), "loadavg": list(os.getloadavg()),
