@@ -72,9 +72,9 @@ def setup_ui(tab) -> None:
     # Fixed sizes: a label whose text changes at every step must not re-lay out the tab
     # (Qt skips the layout pass only for a widget fixed in both width and height), and
     # plain text: a rich-text label lays out a document and is painted twice per change.
-    tab.frame_number = QLabel("frame 9999999")  # as wide as the longest text it will show
+    tab.frame_number = QLabel("frame 999999")  # as wide as the longest text (4.6 h at 60 frames/s)
     tab.frame_number.setStyleSheet("font-size: 15px; font-weight: bold;")
-    tab.frame_time = QLabel("/ 9999999  ·  99999.99 s")
+    tab.frame_time = QLabel("/ 999999  ·  9999.99 s")
     tab.frame_time.setStyleSheet("font-size: 15px;")
     for label in (tab.frame_number, tab.frame_time):
         label.setTextFormat(Qt.TextFormat.PlainText)

@@ -374,7 +374,7 @@ class AnnotateTab(PeopleMixin, QWidget):
         self.timeline.set_selection(selection)
         if selection is not None:
             start, stop = selection
-            self.detail.setText(f"selected frames {start + 1}–{stop} ({stop - start}): press 1 or 0 to label them all")
+            self.detail.setText(f"frames {start + 1}–{stop} selected ({stop - start}): 1 or 0 labels them all")
         elif self.ref is not None:
             self._describe(self._wanted)
 
