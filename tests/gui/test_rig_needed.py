@@ -51,3 +51,24 @@ def test_a_recording_goes_on_whatever_tab_is_shown(qtbot, study):
     with Recording.open(rec.path) as r:
         assert r.complete and len(r.stream("ft")) > before
     window.close()
+
+
+def test_live_guidance_keeps_the_devices_running_across_tab_switches(qtbot, study):
+    from usdemo.gui.model.guide_view import LIVE_GUIDANCE
+
+    window = open_window(qtbot, study)
+    session = window.acquire.session
+    window.show_tab("model")
+    qtbot.waitUntil(lambda: session.state == "paused" and not session.busy, timeout=20_000)
+    session.set_needed(True, by=LIVE_GUIDANCE)  # what the Model tab does when live guidance starts
+    wait_running(qtbot, window.acquire)
+    window.show_tab("acquire")
+    window.show_tab("model")  # the Acquire tab no longer needs them; live guidance still does
+    qtbot.waitUntil(lambda: not session.busy, timeout=20_000)
+    assert session.state == "running" and session.needed_by == {LIVE_GUIDANCE}
+    session.set_needed(False, "after live guidance; they start again on the Acquire tab", by=LIVE_GUIDANCE)
+    qtbot.waitUntil(lambda: session.state == "paused" and not session.busy, timeout=20_000)
+    qtbot.waitUntil(lambda: "devices stopped after live guidance" in window.statusBar().currentMessage(), timeout=5_000)
+    window.show_tab("acquire")
+    wait_running(qtbot, window.acquire)
+    window.close()

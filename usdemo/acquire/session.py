@@ -53,6 +53,7 @@ class Snapshot:
         return minutes_left(self.free_bytes, self.bytes_per_s)
 
 
+ACQUIRE_TAB = "the Acquire tab"  # who needs the devices unless told otherwise (see set_needed)
 RATE_AFTER_S = 2.0  # a recording's data rate is measured once it has run this long (a few file flushes)
 
 
@@ -90,7 +91,8 @@ class RigSession:
         self.rig: Rig | None = None
         self.acquisition: Acquisition | None = None
         self.state = "stopped"  # "starting", "running", "failed", "paused" (not needed now), "stopped"
-        self.needed = True  # something shows the devices (the Acquire tab): see set_needed
+        self.needed = True  # something needs the devices (the Acquire tab shown, live guidance): see set_needed
+        self._needed_by: set[str] = {ACQUIRE_TAB}
         self._pause_reason = ""
         self.error = ""
         self.recorder: Recorder | None = None
@@ -185,17 +187,28 @@ class RigSession:
             self.note("info", f"{self.config.name}: all devices running")
 
     # -- running only while needed ------------------------------------------------------------
-    def set_needed(self, needed: bool, reason: str = "") -> None:
-        """Whether anything needs the devices now (the GUI: the Acquire tab is shown).
+    def set_needed(self, needed: bool, reason: str = "", by: str = ACQUIRE_TAB) -> None:
+        """Whether ``by`` needs the devices now (the GUI: the Acquire tab is shown; the
+        Model tab's live guidance is running).
 
-        Not needed, they stop (the simulated rig's renderer and twins with them) and the
-        state is "paused", with ``reason`` in the notice; but never while a recording is
-        on: then they stop once it has ended. Needed again, they start again. Applied at
-        once, or as soon as the background job running now has finished (:meth:`poll`).
+        The devices run while anyone needs them. Needed by none, they stop (the simulated
+        rig's renderer and twins with them) and the state is "paused", with ``reason`` in
+        the notice; but never while a recording is on: then they stop once it has ended.
+        Needed again, they start again. Applied at once, or as soon as the background job
+        running now has finished (:meth:`poll`).
         """
-        self.needed = bool(needed)
-        self._pause_reason = reason
+        if needed:
+            self._needed_by.add(by)
+        else:
+            self._needed_by.discard(by)
+            self._pause_reason = reason
+        self.needed = bool(self._needed_by)
         self._apply_needed()
+
+    @property
+    def needed_by(self) -> frozenset[str]:
+        """Who needs the devices now (see :meth:`set_needed`)."""
+        return frozenset(self._needed_by)
 
     def _apply_needed(self) -> None:
         if self._job is not None:

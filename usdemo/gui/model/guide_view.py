@@ -17,6 +17,7 @@ from usdemo.guide.replay import RecordingGuide, decision_view
 from usdemo.jobs import Progress
 from usdemo.model import runs as core
 
+LIVE_GUIDANCE = "live guidance"  # how the view says it needs the rig's devices (RigSession.set_needed)
 FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with something to read
 
 
@@ -54,7 +55,6 @@ class GuideView(QWidget):
         self.decision = None
         self.live_times: list[float] = []
         self.live_result = None
-        self._borrowed = False  # the devices were started for live guidance and are stopped after it
         self.waiting = QTimer(self)
         self.waiting.setInterval(100)
         self.waiting.timeout.connect(self._wait_for_rig)
@@ -286,10 +286,11 @@ class GuideView(QWidget):
             self.notice.setText("Live guidance reads the Acquire tab's rig: start it there (the simulated rig by default)")
             self.controls.live.setChecked(False)
             return
+        # The window stops the devices while another tab is shown: guidance needs them, and
+        # says so for as long as it runs (a visit to the Acquire tab and back, or the end of
+        # a recording, must not stop them under it).
+        session.set_needed(True, by=LIVE_GUIDANCE)
         if session.state != "running" or session.acquisition is None:
-            # The window pauses the devices while another tab is shown: guidance needs them.
-            self._borrowed = not session.needed
-            session.set_needed(True)
             self.notice.setText("starting the rig's devices for live guidance…")
             self.waited = time.monotonic()
             self.waiting.start()
@@ -303,13 +304,13 @@ class GuideView(QWidget):
             self._start_live()
         elif session.state in ("failed", "stopped") or time.monotonic() - self.waited > 60:
             self.waiting.stop()
+            self._release_rig()
             self.notice.setText(f"the rig did not start: {session.error or session.state}; see the Acquire tab")
             self.controls.live.setChecked(False)
 
     def _release_rig(self) -> None:
-        if self._borrowed and self.rig_session is not None:
-            self._borrowed = False
-            self.rig_session.set_needed(False, "after live guidance; they start again on the Acquire tab")
+        if self.rig_session is not None and LIVE_GUIDANCE in self.rig_session.needed_by:
+            self.rig_session.set_needed(False, "after live guidance; they start again on the Acquire tab", by=LIVE_GUIDANCE)
 
     def _start_live(self) -> None:
         session = self.rig_session
