@@ -83,3 +83,42 @@ def _wait(condition, pause, timeout_s=10.0):
             return True
         pause.wait(0.01)
     return condition()
+
+
+def test_the_live_loop_says_where_no_frames_came_from_and_stops_after_n_decisions(tiny_run):
+    # One loop serves the command line and the Model tab: it waits for a frame with its pose
+    # and force, stops after the decisions asked for, and names what gave nothing.
+    import numpy as np
+
+    from usdemo.errors import DeviceError
+    from usdemo.guide import load_guide
+    from usdemo.guide.live import guide_acquisition
+    from usdemo.jobs import run_to_end
+
+    class Roi:
+        def apply(self, image):
+            return image
+
+    class Devices:  # an acquisition's reading side: frames 1..k, pose and force at each
+        workers = {"video": None, "imu": None, "ft": None}
+        roi = Roi()
+
+        def __init__(self, frames):
+            self.frames, self.k = frames, 0
+
+        def latest(self, name):
+            if not self.frames:
+                return None
+            self.k = min(self.k + 1, 1000)
+            return self.k * 1_000_000, np.zeros((64, 64, 3), np.uint8)
+
+        def preview(self, name):
+            t = np.arange(0, 2_000_000_000, 5_000_000)
+            values = np.tile([1.0, 0, 0, 0], (len(t), 1)) if name == "imu" else np.tile([0, 0, 5.0, 0, 0, 0], (len(t), 1))
+            return t, values
+
+    guide = load_guide(tiny_run / "best.pt", "uniform", n=20)
+    run = run_to_end(guide_acquisition(guide, Devices(frames=True), decisions=3, max_rate_hz=1000.0))
+    assert len(run.decisions) == 3 and [d.frame for d in run.decisions] == [0, 1, 2]
+    with pytest.raises(DeviceError, match="within 0.05 s from the test rig"):
+        run_to_end(guide_acquisition(guide, Devices(frames=False), startup_timeout_s=0.05, no_frames="the test rig"))

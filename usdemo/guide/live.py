@@ -5,7 +5,9 @@ usdemo.acquire, which reads every device in its own thread; this job takes the n
 frame (cropped to the rig's ROI, as a recording would be), the pose and wrench sampled
 nearest that frame's time, decides, and sends the proposal. One decision per new frame,
 at most ``max_rate_hz``, each ``step`` record carrying its Decision as ``result``; it ends after ``decisions`` proposals, ``duration_s`` seconds,
-or when the stop flag is set.
+or when the stop flag is set. :func:`guide_acquisition` is that loop on an acquisition
+already running (the Model tab runs it on the Acquire tab's, so guidance reads the frames
+the recorder writes and never disturbs it); :func:`guide_live` builds the rig around it.
 """
 
 from __future__ import annotations
@@ -77,42 +79,55 @@ class LiveRun:
 
 def guide_live(guide: Guide, rig_cfg, sender=None, decisions: int | None = None, duration_s: float | None = None,
                max_rate_hz: float = 10.0, stop=None, startup_timeout_s: float = 20.0):
-    """The live loop as a job (see the module docstring); returns a :class:`LiveRun`."""
+    """The live loop as a job (see the module docstring) on a rig it builds; returns a :class:`LiveRun`."""
     from usdemo.acquire.acquisition import Acquisition
 
     build_rig = rig_api()[0]
-    wait = threading.Event()  # never set: its wait() paces the loop without a bare sleep
     yield Progress("prepare", message=f"starting {rig_cfg.name}")
-    made: list[Decision] = []
     with build_rig(rig_cfg) as rig:
         acq = Acquisition(rig.devices, truth=rig.truth, lag_ms=rig_cfg.lag_ms(), roi=rig.roi)
         acq.start()
         try:
-            t0 = time.monotonic()
-            last_frame_t = None
-            while True:
-                if should_stop(stop) or (duration_s is not None and time.monotonic() - t0 >= duration_s):
-                    break
-                if decisions is not None and len(made) >= decisions:
-                    break
-                seen = newest_observation(acq, last_frame_t)
-                if seen is None:
-                    if not made and time.monotonic() - t0 > startup_timeout_s:
-                        raise DeviceError(f"no frame, pose and force from {rig_cfg.name} within {startup_timeout_s:g} s: "
-                                          "check the rig with `usdemo record --duration 5`")
-                    wait.wait(0.005)
-                    continue
-                last_frame_t, image, quat, wrench = seen
-                d = guide.decide(image, quat, wrench, frame=len(made))
-                made.append(d)
-                if sender is not None:
-                    sender.send(d)
-                yield Progress("step", stage="live", step=len(made), steps=decisions or 0,
-                               metrics={"q": d.current.q, "q_proposed": d.proposed.q},
-                               message=f"Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d)
-                wait.wait(max(0.0, 1.0 / max_rate_hz - d.seconds))
+            return (yield from guide_acquisition(
+                guide, acq, sender, decisions=decisions, duration_s=duration_s, max_rate_hz=max_rate_hz, stop=stop,
+                startup_timeout_s=startup_timeout_s,
+                no_frames=f"{rig_cfg.name}: check the rig with `usdemo record --duration 5`"))
         finally:
             acq.stop()
+
+
+def guide_acquisition(guide: Guide, acquisition, sender=None, decisions: int | None = None,
+                      duration_s: float | None = None, max_rate_hz: float = 10.0, stop=None,
+                      startup_timeout_s: float = 20.0, no_frames: str = "the rig: check the devices in the Acquire tab"):
+    """Decide on each new frame of a running acquisition (at most ``max_rate_hz``); returns a :class:`LiveRun`.
+
+    The one live loop, for the command line (:func:`guide_live`) and the Model tab: each
+    ``step`` record carries its Decision as ``result`` and the frame it saw as ``detail``.
+    ``no_frames`` ends the error raised when nothing arrives within ``startup_timeout_s``.
+    """
+    pace = threading.Event()  # never set: its wait() paces the loop without a bare sleep
+    made: list[Decision] = []
+    t0 = time.monotonic()
+    last_t = None
+    yield Progress("prepare", message="waiting for live frames")
+    while not should_stop(stop) and (duration_s is None or time.monotonic() - t0 < duration_s):
+        if decisions is not None and len(made) >= decisions:
+            break
+        seen = newest_observation(acquisition, last_t)
+        if seen is None:
+            if not made and time.monotonic() - t0 > startup_timeout_s:
+                raise DeviceError(f"no frame, pose and force within {startup_timeout_s:g} s from {no_frames}")
+            pace.wait(0.005)
+            continue
+        last_t, image, quat, wrench = seen
+        d = guide.decide(image, quat, wrench, frame=len(made))
+        made.append(d)
+        if sender is not None:
+            sender.send(d)
+        yield Progress("step", stage="live", step=len(made), steps=decisions or 0,
+                       metrics={"q": d.current.q, "q_proposed": d.proposed.q},
+                       message=f"Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d, detail=image)
+        pace.wait(max(0.0, 1.0 / max_rate_hz - d.seconds))
     result = LiveRun(made, sender.sent if sender is not None else 0, sender.address if sender is not None else None)
     yield Progress("done", result=result, message=f"{len(made)} live proposals")
     return result

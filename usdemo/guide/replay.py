@@ -5,24 +5,20 @@ generator seeded by ``seed``, so frame i shows exactly what ``usdemo guide CKPT 
 --frames i --seed SEED`` prints, in whatever order frames are visited.
 :func:`decision_view` turns a decision into the numbers a view draws (the angles of
 usdemo.quaternion, the turn in degrees, the wrench Fz first, the candidate cloud as
-orientation offsets). :func:`guide_acquisition` is the live loop of
-:func:`usdemo.guide.live.guide_live` on an acquisition that is already running (the
-Acquire tab's), so guidance reads the same frames the recorder writes and never
-disturbs it.
+orientation offsets). The live loop on an acquisition that is already running (the
+Acquire tab's) is :func:`usdemo.guide.live.guide_acquisition`, the one the command line
+runs too.
 """
 
 from __future__ import annotations
 
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
 
-from usdemo.errors import ConfigError, DeviceError
+from usdemo.errors import ConfigError
 from usdemo.guide.decision import Decision, Guide, load_guide
 from usdemo.guide.geometry import Bound, geodesic_deg, offset_rotvec
-from usdemo.guide.live import LiveRun, newest_observation
 from usdemo.jobs import Progress, should_stop
 from usdemo.quaternion import pose_angles
 
@@ -110,31 +106,3 @@ def decision_view(d: Decision) -> dict:
         "offsets_deg": offsets, "candidate_q": np.asarray(c.q), "best": int(c.best),
     }
 
-
-def guide_acquisition(guide: Guide, acquisition, sender=None, duration_s: float | None = None,
-                      max_rate_hz: float = 10.0, stop=None, startup_timeout_s: float = 20.0):
-    """Decide on each new frame of a running acquisition (at most ``max_rate_hz``); returns a LiveRun."""
-    pace = threading.Event()  # never set: its wait() paces the loop without a bare sleep
-    made: list[Decision] = []
-    t0 = time.monotonic()
-    last_t = None
-    yield Progress("prepare", message="waiting for live frames")
-    while not should_stop(stop) and (duration_s is None or time.monotonic() - t0 < duration_s):
-        seen = newest_observation(acquisition, last_t)
-        if seen is None:
-            if not made and time.monotonic() - t0 > startup_timeout_s:
-                raise DeviceError(f"no frame, pose and force from the rig within {startup_timeout_s:g} s: "
-                                  "check the devices in the Acquire tab")
-            pace.wait(0.005)
-            continue
-        last_t, image, quat, wrench = seen
-        d = guide.decide(image, quat, wrench, frame=len(made))
-        made.append(d)
-        if sender is not None:
-            sender.send(d)
-        yield Progress("step", stage="live", step=len(made), metrics={"q": d.current.q, "q_proposed": d.proposed.q},
-                       message=f"Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d, detail=image)
-        pace.wait(max(0.0, 1.0 / max_rate_hz - d.seconds))
-    result = LiveRun(made, sender.sent if sender is not None else 0, sender.address if sender is not None else None)
-    yield Progress("done", result=result, message=f"{len(made)} live proposals")
-    return result

@@ -328,7 +328,7 @@ class GuideView(QWidget):
 
         def job(stop):
             from usdemo.guide.decision import load_guide
-            from usdemo.guide.replay import guide_acquisition
+            from usdemo.guide.live import guide_acquisition
 
             guide = load_guide(run.checkpoint, sampler, n, None, seed)
             sender = None
