@@ -180,8 +180,11 @@ def test_the_decoder_process_runs_below_the_gui(numbered):
     cache = FrameCache(Recording.open(numbered), budget_bytes=40 * 24 * 32 * 3)
     try:
         assert cache.wait_for_process(timeout=60), "the decoder process did not start"
+        from usdemo.recording.decoder import DECODER_NICE
+
         child = cache._process._child.pid
-        assert os.getpriority(os.PRIO_PROCESS, child) > os.getpriority(os.PRIO_PROCESS, 0)
+        ours = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, child) == min(ours + DECODER_NICE, 19)  # 19: the lowest there is
     finally:
         cache.close()
 
