@@ -51,13 +51,18 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 
 def _code_root() -> Path:
-    """The checkout whose usdemo is measured: this one, or the one ``--code DIR`` names."""
+    """The checkout whose usdemo is measured: this one, or the one ``--code DIR`` names
+    (read before anything imports usdemo, which must come from there)."""
+    root = Path(__file__).resolve().parents[1]
     for k, arg in enumerate(sys.argv):
         if arg == "--code" and k + 1 < len(sys.argv):
-            return Path(sys.argv[k + 1]).resolve()
-        if arg.startswith("--code="):
-            return Path(arg.split("=", 1)[1]).resolve()
-    return Path(__file__).resolve().parents[1]
+            root = Path(sys.argv[k + 1]).resolve()
+        elif arg.startswith("--code="):
+            root = Path(arg.split("=", 1)[1]).resolve()
+    if not (root / "usdemo" / "__init__.py").is_file():
+        sys.exit(f"annotate.py: --code {root} is not a usdemo checkout (no usdemo/__init__.py there); "
+                 "give the folder of one, e.g. a git worktree")
+    return root
 
 
 CODE = _code_root()

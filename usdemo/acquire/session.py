@@ -91,8 +91,7 @@ class RigSession:
         self.rig: Rig | None = None
         self.acquisition: Acquisition | None = None
         self.state = "stopped"  # "starting", "running", "failed", "paused" (not needed now), "stopped"
-        self.needed = True  # something needs the devices (the Acquire tab shown, live guidance): see set_needed
-        self._needed_by: set[str] = {ACQUIRE_TAB}
+        self._needed_by: set[str] = {ACQUIRE_TAB}  # who needs the devices now: see set_needed
         self._pause_reason = ""
         self.error = ""
         self.recorder: Recorder | None = None
@@ -202,8 +201,12 @@ class RigSession:
         else:
             self._needed_by.discard(by)
             self._pause_reason = reason
-        self.needed = bool(self._needed_by)
         self._apply_needed()
+
+    @property
+    def needed(self) -> bool:
+        """Whether anyone needs the devices now (the Acquire tab shown, live guidance)."""
+        return bool(self._needed_by)
 
     @property
     def needed_by(self) -> frozenset[str]:
