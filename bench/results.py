@@ -1,16 +1,21 @@
-"""Regenerate the results: the paper's ablation on a simulated 24-subject study, by subject.
+"""Regenerate the results: the paper's ablation on a simulated 24-subject study, paired by subject.
 
-    PYTHONPATH=. .venv/bin/python bench/results.py [--subjects 24] [--seconds 40] [--folds 5]
-        [--epochs 3] [--warm-start-epochs 3] [--threads 1] [--json docs/results.json]
+    PYTHONPATH=. .venv/bin/python bench/results.py [--subjects 24] [--seconds 30] [--folds 6]
+        [--seeds 3] [--epochs 3] [--warm-start-epochs 3] [--jobs 2] [--json docs/results.json]
+    PYTHONPATH=. .venv/bin/python bench/results.py --quick      # a CI-sized smoke run, same code
 
 Simulates the study with the same job as ``usdemo simulate-study`` (cached in --cache,
 keyed on the phantom version and every simulation argument, so a changed phantom never
-reuses old recordings), runs the ablation (grouped 5-fold by subject; checkpoints chosen
-on a validation part of the training subjects; each test fold scored once; a random
-frame split beside, flagged leaky) with the CPU preset, and writes docs/results.json:
-the git commit, the phantom version, the exact commands, torch version and per-fold
-rows. docs/results.md and docs/img/ablation.png are then generated from that file alone
-by bench/results_doc.py.
+reuses old recordings), runs the ablation (image-only, Net1-Net4; grouped k-fold by
+subject, --seeds training runs per fold, one warm start per fold and seed serving every
+model, equal epochs after it; checkpoints chosen on a validation part of the training
+subjects; each test fold scored once) with the CPU preset, then the statistics paired by
+held-out subject (usdemo.model.ablation_stats) and the phantom's ceiling
+(usdemo.model.ceiling), and writes docs/results.json: the git commit, the phantom
+version, the exact commands, the time each part took, per-model rows and per-subject
+figures. Every trained model stays in its folder under --cache (keyed on the inputs), so
+a stopped run goes on where it stopped. docs/results.md and its charts are then generated
+from that file alone by bench/results_doc.py.
 """
 
 from __future__ import annotations
@@ -91,73 +96,193 @@ def study_facts(folder: Path) -> dict:
     return out
 
 
-def main() -> int:
+QUICK = {"subjects": 6, "seconds": 8.0, "video_fps": 4.0, "size": (64, 64), "folds": 3, "seeds": 2, "epochs": 1,
+         "warm_start_epochs": 1, "variants": ["net1", "net4"], "image_size": 32}
+
+
+def parse(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=24)
-    ap.add_argument("--seconds", type=float, default=40.0, help="seconds per simulated subject")
-    ap.add_argument("--video-fps", type=float, default=10.0, help="frame rate of the simulated scans")
+    ap.add_argument("--seconds", type=float, default=30.0, help="seconds per simulated subject")
+    ap.add_argument("--video-fps", type=float, default=6.0, help="frame rate of the simulated scans")
     ap.add_argument("--size", type=int, nargs=2, default=(128, 128), metavar=("W", "H"), help="simulated frame size")
     ap.add_argument("--annotators", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0, help="population and training seed")
-    ap.add_argument("--folds", type=int, default=5)
-    ap.add_argument("--lr", type=float, default=1e-3, help="SGD learning rate (the paper's 1e-3; the batch-norm CPU preset trains faster at 1e-2)")
-    ap.add_argument("--image-size", type=int, default=64, help="model input size (CPU preset: 64; 32 on a loaded machine)")
-    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--folds", type=int, default=6, help="grouped k-fold by subject (every subject held out once)")
+    ap.add_argument("--seeds", type=int, default=3, help="training runs per fold")
+    ap.add_argument("--lr", type=float, default=1e-2, help="SGD learning rate (the batch-norm CPU preset trains at 1e-2)")
+    ap.add_argument("--image-size", type=int, default=32, help="model input size")
+    ap.add_argument("--epochs", type=int, default=3, help="epochs every model trains after the warm start")
     ap.add_argument("--warm-start-epochs", type=int, default=3)
-    ap.add_argument("--variants", nargs="+", default=["net2", "net4", "net4+ref"])
-    ap.add_argument("--no-random-split", action="store_true", help="skip the leaky random-frame run")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net3", "net4"])
+    ap.add_argument("--random-split", action="store_true", help="add the leaky random-frame run beside")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads per process")
+    ap.add_argument("--jobs", type=int, default=1, help="training processes in parallel (each one fold and seed at a time)")
+    ap.add_argument("--part", default=None, help=argparse.SUPPRESS)  # K/N: one of --jobs' processes
+    ap.add_argument("--quick", action="store_true", help="a CI-sized run of the same code: " + ", ".join(
+        f"{k} {v}" for k, v in QUICK.items()))
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "usdemo-results")
-    ap.add_argument("--out", type=Path, default=None, help="ablation run folder (default: CACHE/ablation-<time>)")
+    ap.add_argument("--out", type=Path, default=None, help="ablation folder (default: CACHE/ablation-<key of the inputs>)")
     ap.add_argument("--json", type=Path, default=ROOT / "docs" / "results.json")
     ap.add_argument("--no-doc", action="store_true", help="write the JSON only (no docs/results.md, no chart)")
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    start = time.perf_counter()
-    sim_args = {"subjects": args.subjects, "seconds": args.seconds, "annotators": args.annotators, "seed": args.seed,
-                "size": tuple(args.size), "video_fps": args.video_fps}
-    folder = study_folder(args.cache, sim_args)
-    sim_s = simulate(folder, sim_args)
-    out = args.out or args.cache / f"ablation-{time.strftime('%Y%m%d-%H%M%S')}"
-    cfg = TrainConfig(data=[str(folder)], out=str(out), backbone="small", image_size=args.image_size, epochs=args.epochs,
-                      warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=args.lr, labels="merged",
-                      tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu")
+    args = ap.parse_args(argv)
+    if args.quick:
+        for k, v in QUICK.items():
+            setattr(args, k, v)
+    return args
+
+
+def train_config(args, folder: Path, out: Path) -> TrainConfig:
+    return TrainConfig(data=[str(folder)], out=str(out), backbone="small", image_size=args.image_size, epochs=args.epochs,
+                       warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=args.lr, labels="merged",
+                       tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu")
+
+
+def ablation_folder(args, sim_args: dict) -> Path:
+    if args.out is not None:
+        return args.out
+    key = {"sim": sim_args, "phantom": phantom_version(), "folds": args.folds, "seeds": args.seeds, "lr": args.lr,
+           "image_size": args.image_size, "epochs": args.epochs, "warm": args.warm_start_epochs,
+           "variants": sorted(args.variants), "random": args.random_split}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return args.cache / f"ablation-{digest}"
+
+
+def run_ablation(args, cfg: TrainConfig, start: float, part=None):
     result = None
-    for event in ablate(cfg, variants=tuple(args.variants), folds=args.folds, random_split=not args.no_random_split):
+    job = ablate(cfg, variants=tuple(args.variants), folds=args.folds, random_split=args.random_split, seeds=args.seeds,
+                 resume=True, part=part)
+    for event in job:
         if event.kind == "run":
+            if event.result is None:
+                continue
             rep = event.result.test_report or event.result.report
             print(f"{time.perf_counter() - start:7.0f} s  {event.stage}: test balanced accuracy "
                   f"{rep.get('balanced_accuracy', float('nan')):.3f}", flush=True)
         elif event.kind in ("done", "stopped"):
             result = event.result
+    return result
+
+
+def parallel_parts(args, n: int) -> None:
+    """--jobs N: N processes of this script, each on every N-th (fold, seed), into one folder."""
+    argv = [a for a in sys.argv[1:]]
+    procs = []
+    for k in range(n):
+        cmd = [sys.executable, str(Path(__file__).resolve()), *argv, "--part", f"{k}/{n}", "--no-doc"]
+        procs.append(subprocess.Popen(cmd))
+    codes = [p.wait() for p in procs]
+    if any(codes):
+        raise SystemExit(f"a training process failed (exit codes {codes}); rerun: finished models are kept")
+
+
+def statistics(held, frames, variants) -> dict:
+    from usdemo.model.ablation_stats import comparisons, force_use, per_subject, run_to_run
+
+    table = per_subject(held, frames)
+    models = [m for m in ["image", *variants] if m in table]
+    pairs = [(v, "image") for v in variants] + [("net4", v) for v in ("net1", "net2", "net3") if v in variants]
+    return {"per_subject": table,
+            "comparisons": {metric: comparisons(table, pairs, metric)
+                            for metric in ("balanced_accuracy", "truth_balanced_accuracy")},
+            "run_to_run": {m: {metric: run_to_run(table, m, metric)
+                               for metric in ("balanced_accuracy", "truth_balanced_accuracy")} for m in models},
+            "force_use": force_use(held, frames)}
+
+
+def ceiling_figures(frames, splits, seed: int) -> dict:
+    from usdemo.model.ablation_stats import comparisons, force_use, per_subject
+    from usdemo.model.ceiling import ceiling
+
+    held = ceiling(frames, splits, seed)
+    table = per_subject(held, frames)
+    pairs = [("image truth + wrench", "image truth, learned"), ("image truth, learned", "image truth")]
+    return {"per_subject": table, "comparisons": {m: comparisons(table, pairs, m)
+                                                  for m in ("balanced_accuracy", "truth_balanced_accuracy")},
+            "force_use": force_use(held, frames, baseline="image truth, learned")}
+
+
+def record_commit(out: Path, commit: dict) -> list[str]:
+    """The commits whose code trained this folder's models (one line per run of this script)."""
+    path = out / "COMMITS"
+    seen = path.read_text().split() if path.exists() else []
+    if commit["commit"] + ("-dirty" if commit["dirty"] else "") not in seen:
+        seen.append(commit["commit"] + ("-dirty" if commit["dirty"] else ""))
+        path.write_text("\n".join(seen) + "\n")
+    return seen
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    torch.set_num_threads(args.threads)
+    start = time.perf_counter()
+    timings = {}
+    sim_args = {"subjects": args.subjects, "seconds": args.seconds, "annotators": args.annotators, "seed": args.seed,
+                "size": tuple(args.size), "video_fps": args.video_fps}
+    folder = study_folder(args.cache, sim_args)
+    if args.part is None:
+        timings["simulate_s"] = round(simulate(folder, sim_args), 1)
+    out = ablation_folder(args, sim_args)
+    cfg = train_config(args, folder, out)
+    if args.part is not None:
+        k, n = (int(v) for v in args.part.split("/"))
+        result = run_ablation(args, cfg, start, part=(k, n))
+        return 0 if result is not None and not result.stopped else 1
+    out.mkdir(parents=True, exist_ok=True)
+    commits = record_commit(out, git_commit())
+    t0 = time.perf_counter()
+    if args.jobs > 1:
+        parallel_parts(args, args.jobs)
+    result = run_ablation(args, cfg, start)
+    timings["ablation_s"] = round(time.perf_counter() - t0, 1)
     if result is None or result.stopped:
-        print("the ablation did not finish; nothing written", file=sys.stderr)
+        print("the ablation did not finish; what finished is kept in " + str(out), file=sys.stderr)
         return 1
+    t0 = time.perf_counter()
+    from usdemo.model.ablation import make_folds
+    from usdemo.model.ablation_stats import read_held_out
+
+    frames = collect_frames([str(folder)], labels="merged")
+    held = read_held_out(out)
+    figures = statistics(held, frames, list(args.variants))
+    splits = make_folds(frames.subject, "kfold", args.folds, args.seed)
+    ceiling = ceiling_figures(frames, splits, args.seed)
+    timings["statistics_s"] = round(time.perf_counter() - t0, 1)
+    trained_s = sum(r.get("seconds") or 0.0 for r in result.rows)
     size = " ".join(str(v) for v in args.size)
+    command = "PYTHONPATH=. .venv/bin/python bench/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
     doc = {
         "generator": "bench/results.py",
         **git_commit(),
+        "trained_by_commits": commits,
         "phantom_version": phantom_version(),
         "usdemo_version": __version__,
         "torch_version": torch.__version__,
         "python_version": platform.python_version(),
         "machine": platform.machine(),
         "threads": torch.get_num_threads(),
+        "jobs": args.jobs,
+        "quick": bool(args.quick),
         "commands": {
-            "results": "PYTHONPATH=. .venv/bin/python bench/results.py " + " ".join(sys.argv[1:]),
+            "results": command,
             "study": (f"usdemo simulate-study DIR --subjects {args.subjects} --seconds {args.seconds:g} "
                       f"--annotators {args.annotators} --seed {args.seed} --size {args.size[0]}x{args.size[1]} "
                       f"--video-fps {args.video_fps:g}"),
             "doc": "PYTHONPATH=. .venv/bin/python bench/results_doc.py " + str(args.json.relative_to(ROOT) if args.json.is_relative_to(ROOT) else args.json),
         },
-        "simulation": {**sim_args, "size": size, "seconds_taken": sim_s},
+        "simulation": {**sim_args, "size": size, "seconds_taken": timings.get("simulate_s", 0.0)},
         "training": {"backbone": cfg.backbone, "image_size": cfg.image_size, "epochs": cfg.epochs,
                      "warm_start_epochs": cfg.warm_start_epochs, "batch_size": cfg.batch_size, "lr": cfg.lr,
-                     "momentum": cfg.momentum, "labels": cfg.labels, "folds": args.folds, "scheme": "kfold",
-                     "variants": list(args.variants), "random_split": not args.no_random_split,
-                     "val_share_of_training_subjects": 0.2, "checkpoint": "best validation balanced accuracy"},
+                     "momentum": cfg.momentum, "labels": cfg.labels, "folds": args.folds, "seeds": args.seeds,
+                     "scheme": "kfold", "variants": ["image", *args.variants], "random_split": args.random_split,
+                     "val_share_of_training_subjects": 0.2,
+                     "checkpoint": "best validation balanced accuracy, the warm start (epoch 0) among the candidates",
+                     "model_seconds_sum": round(trained_s, 1)},
         "subjects": study_facts(folder),
         "rows": result.rows,
+        **figures,
+        "ceiling": ceiling,
+        "timings": timings,
         "elapsed_s": time.perf_counter() - start,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -1,14 +1,18 @@
-"""The paper's ablation: Net1-Net4 (and the image-only warm start), by subject.
+"""The paper's ablation: Net1-Net4 and the image-only classifier, by subject, several seeds.
 
 Grouped k-fold by subject (default 5 folds; ``scheme="loso"``: leave one subject out):
 in fold r the fold's subjects are the *test* set, scored once at the end; a share of
 the *training* subjects is set aside as validation, and each model's checkpoint is the
 epoch with the best balanced accuracy there, so the test figure is not a maximum over
-epochs. The image-only classifier of fold r is trained once and its chosen checkpoint
-warm-starts every variant of that fold, so they differ only in what they add to the
-image. Each test set is scored against the training labels (the annotators' merged
-votes by default) and against the phantom's truth where it has one. ``random_split``
-adds one run on a random frame split, reported beside and flagged leaky.
+epochs. Per fold and seed one image-only classifier is trained (the warm start, as in
+the paper); every model of that fold and seed then starts from it and gets the same
+further ``epochs``: Net1-Net4 train jointly, the image-only model goes on training
+alone, so all have one budget, and each may fall back on its start (epoch 0 is a
+checkpoint validation may choose). Every model's test predictions are kept per frame
+(``test_scores.npz``), so the figures can be paired by held-out subject
+(:mod:`usdemo.model.ablation_stats`). Each model's outputs are kept in its folder: a
+stopped ablation goes on where it stopped with ``resume=True``. ``random_split`` adds
+one run on a random frame split, reported beside and flagged leaky.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import csv
 import dataclasses
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -165,64 +170,125 @@ def make_folds(subjects, scheme: str = "kfold", folds: int = 5, seed: int = 0) -
 
 
 def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=None, prepared=None, opener=None,
-           scheme: str = "kfold", folds: int = 5, random_split: bool = False):
+           scheme: str = "kfold", folds: int = 5, random_split: bool = False, seeds: int = 1, resume: bool = False,
+           part: tuple[int, int] | None = None):
     """A generator of Progress; returns (and attaches to ``done``) an :class:`AblationResult`.
 
-    ``runs``: how many of the folds to run (default all); ``variants`` may include
-    "net2+ref" / "net4+ref" (the causal force reference as an extra input).
+    ``runs``: how many of the folds to run (default all); ``seeds``: training runs per
+    fold (seed ``base.seed + 1000 * s``; the folds stay the same); ``variants`` may
+    include "net2+ref" / "net4+ref" (the causal force reference as an extra input);
+    ``resume``: go on with an ablation in ``base.out`` (finished models are read back);
+    ``part=(k, n)``: train only every n-th (fold, seed) from the k-th, for n processes
+    sharing one folder (each writes its models' folders only; a last run with
+    ``resume=True`` reads them all back and writes the tables).
     """
     if not base.out:
         raise ConfigError("the ablation needs an output folder (--out DIR)")
     if runs is not None and runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
+    if int(seeds) < 1:
+        raise ConfigError(f"seeds must be >= 1, got {seeds}")
+    if base.epochs < 1:
+        raise ConfigError("the ablation trains every model for epochs >= 1 (after the warm start, if any)")
     parsed = [(v, *_parse_variant(v)) for v in variants]
     base = base.replace(split="subject", resume=None, init_from=None, force_reference=False).validated()
     out = Path(base.out)
-    if (out / "ablation.csv").exists():
-        raise ConfigError(f"{out} already holds an ablation (ablation.csv): choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    if (out / "ablation.csv").exists() and not resume:
+        raise ConfigError(f"{out} already holds an ablation (ablation.csv): choose another --out, or resume it")
+    if resume and (out / "ablation.json").exists():
+        saved = json.loads((out / "ablation.json").read_text()).get("config", {})
+        changed = sorted(k for k in _SAME_TO_RESUME if k in saved and saved[k] != base.to_dict()[k])
+        if changed:
+            raise ConfigError(f"{out} holds an ablation trained with other {', '.join(changed)}: "
+                              "resume it with the same settings, or choose another --out")
     if prepared is None:
         prepared = yield from prepare_data(base, opener=opener)
     splits = make_folds(prepared.frames.subject, scheme, folds, base.seed)
     splits = splits[: runs or len(splits)]
+    out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
-    plan = [(r + 1, split, "validation") for r, split in enumerate(splits)]
+    plan = [(r + 1, s, split, "validation") for r, split in enumerate(splits) for s in range(int(seeds))]
     if random_split:
-        plan.append(("random", None, "random"))
-    for run, split, chosen_on in plan:
-        seed = base.seed + (run if isinstance(run, int) else 0)
+        plan.append(("random", 0, None, "random"))
+    if part is not None:
+        k, n = part
+        if not (0 <= k < n):
+            raise ConfigError(f"part must be (k, n) with 0 <= k < n, got {part}")
+        plan = plan[k::n]
+    for run, seed_index, split, chosen_on in plan:
+        seed = base.seed + 1000 * seed_index + (run if isinstance(run, int) else 0)
         run_dir = out / (f"run-{run:02d}" if isinstance(run, int) else "run-random")
+        if seeds > 1:
+            run_dir = run_dir / f"seed-{seed_index}"
         if split is None:  # the leaky random frame split: validation frames of the training subjects
-            common = {"split": "random", "val_subject": None, "test_subjects": None, "seed": seed}
             from usdemo.model.splits import random_frames
 
             split = random_frames(len(prepared.frames), base.val_fraction, seed)
+            common = {"split": "random", "val_subject": None, "test_subjects": None, "seed": seed}
         else:
             common = {"split": "subject", "val_subject": ",".join(split.val_subjects),
                       "test_subjects": ",".join(split.test_subjects), "seed": seed}
         tag = f"run {run}/{len(splits)}" if isinstance(run, int) else "random split (leaky)"
-        init = None
+        if seeds > 1:
+            tag += f" seed {seed_index + 1}/{seeds}"
+        init, models = None, [m for m in parsed if not (chosen_on == "random" and m[2])]
         if base.warm_epochs:
             cfg = base.replace(variant=IMAGE_ONLY, epochs=0, warm_start_epochs=base.warm_epochs,
-                               out=str(run_dir / IMAGE_ONLY), **common)
-            result = yield from _tagged(fit(cfg, stop, prepared), f"{tag} {IMAGE_ONLY}")
-            if result.stopped:
+                               out=str(run_dir / "warm-start"), **common)
+            warm = yield from _model(cfg, stop, prepared, f"{tag} warm start", run, seed_index, seed, split,
+                                     IMAGE_ONLY, chosen_on)
+            if warm is None:
                 return (yield from _stopped(out, rows))
-            rows.append(_row(run, seed, split, IMAGE_ONLY, result, chosen_on))
-            init = result.best
-        for name, variant, reference in parsed:
-            if chosen_on == "random" and reference:
-                continue
+            init, models = warm[1], [(IMAGE_ONLY, IMAGE_ONLY, False)] + models
+        for name, variant, reference in models:  # without a warm start each trains from scratch
             cfg = base.replace(variant=variant, warm_start_epochs=0, init_from=init, force_reference=reference,
                                out=str(run_dir / name), **common)
-            result = yield from _tagged(fit(cfg, stop, prepared), f"{tag} {name}")
-            if result.stopped:
+            done = yield from _model(cfg, stop, prepared, f"{tag} {name}", run, seed_index, seed, split, name, chosen_on)
+            if done is None:
                 return (yield from _stopped(out, rows))
-            rows.append(_row(run, seed, split, name, result, chosen_on))
-            _write(out, rows, base, len(splits), scheme)
-    result = _write(out, rows, base, len(splits), scheme, with_chart=True)
+            rows.append(done[0])
+            if part is None:
+                _write(out, rows, base, len(splits), scheme, seeds=int(seeds))
+    if part is not None:
+        result = AblationResult(str(out), rows, summarize(rows), markdown_table(summarize(rows)), None)
+        yield Progress("done", message=f"ablation part {part[0] + 1} of {part[1]} finished", result=result)
+        return result
+    result = _write(out, rows, base, len(splits), scheme, with_chart=True, seeds=int(seeds))
     yield Progress("done", message="ablation finished", result=result)
     return result
+
+
+# Settings an ablation cannot change halfway (resume refuses them).
+_SAME_TO_RESUME = ("backbone", "image_size", "epochs", "warm_start_epochs", "batch_size", "lr", "momentum",
+                   "weight_decay", "dropout", "labels", "seed", "augment", "pretrained")
+
+
+def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, seed: int, split, name: str,
+           chosen_on: str):
+    """Train one model of the ablation, or read it back when an earlier run finished it.
+
+    Returns (row, best checkpoint) or None when stopped. Its folder keeps ``row.json``
+    and ``test_scores.npz`` (the test frames' rows and p_good)."""
+    folder = Path(cfg.out)
+    row_path, scores_path = folder / "row.json", folder / "test_scores.npz"
+    if row_path.exists() and (folder / "best.pt").exists():
+        yield Progress("run", stage=tag, message=f"{tag}: finished earlier, read back")
+        return json.loads(row_path.read_text()), str(folder / "best.pt")
+    if folder.exists():  # a model stopped halfway: begin it again
+        import shutil
+
+        shutil.rmtree(folder)
+    t0 = time.perf_counter()
+    result = yield from _tagged(fit(cfg, stop, prepared), tag)
+    if result.stopped:
+        return None
+    row = _row(run, seed, split, name, result, chosen_on)
+    row.update(seed_index=int(seed_index), seconds=round(time.perf_counter() - t0, 1))
+    if result.test_scores is not None:
+        rows_, p_good = result.test_scores
+        np.savez(scores_path, rows=np.asarray(rows_, dtype=np.int64), p_good=np.asarray(p_good, dtype=np.float64))
+    row_path.write_text(json.dumps(jsonable(row)))
+    return row, result.best
 
 
 def _stopped(out: Path, rows: list[dict]):
@@ -233,26 +299,26 @@ def _stopped(out: Path, rows: list[dict]):
 
 
 ROW_FIELDS = ["run", "seed", "val_subject", "val_subjects", "model", "best_epoch", "n_test", "n_force_only_bad",
-              "chosen_on", *METRICS]
+              "chosen_on", *METRICS, "seed_index", "seconds"]
 
 
 def _write(out: Path, rows: list[dict], base: TrainConfig, runs: int, scheme: str = "kfold",
-           with_chart: bool = False) -> AblationResult:
+           with_chart: bool = False, seeds: int = 1) -> AblationResult:
     """Rewrite the outputs after every model, so an interrupted ablation keeps what it did."""
     with (out / "ablation.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=ROW_FIELDS)
+        writer = csv.DictWriter(fh, fieldnames=ROW_FIELDS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
     summary = summarize(rows)
     table = markdown_table(summary)
     (out / "ablation.md").write_text(table + "\n")
     (out / "ablation.json").write_text(json.dumps(jsonable(
-        {"runs": runs, "split": {"kfold": "grouped k-fold by subject", "loso": "leave-one-subject-out"}[scheme],
+        {"runs": runs, "seeds": seeds, "split": {"kfold": "grouped k-fold by subject", "loso": "leave-one-subject-out"}[scheme],
          "leaky": False, "leaky_rows": "chosen_on == 'random'", "config": base.to_dict(),
          "rows": rows, "summary": summary}), indent=2))
     png = None
     if with_chart and summary:
         size = base.input_size
-        title = f"Ablation on {base.backbone} {size}x{size}: mean +- std over {runs} fold(s)"
+        title = f"Ablation on {base.backbone} {size}x{size}: mean +- std over {runs} fold(s) x {seeds} seed(s)"
         png = str(chart(summary, out / "ablation.png", title))
     return AblationResult(str(out), rows, summary, table, png)

@@ -27,6 +27,7 @@ class TrainConfig:
     dropout: float = 0.5
     pretrained: str | None = None  # torchvision VGG weights file (local path; nothing is downloaded)
     init_from: str | None = None  # an image-only checkpoint to start the joint stage from
+    start_candidate: bool = True  # the joint stage's starting model (epoch 0) may be chosen as best
     labels: str = "auto"  # the annotators' merged votes if present, else the phantom's truth
     split: str = "subject"
     val_subject: str | None = None  # one subject, or several comma-separated: choose the checkpoint
@@ -81,8 +82,9 @@ class TrainConfig:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
-        if self.variant == IMAGE_ONLY and self.epochs:
-            raise ConfigError("variant 'image' is the warm-start classifier: train it with warm_start_epochs, epochs=0")
+        if self.variant == IMAGE_ONLY and self.epochs and not self.init_from:
+            raise ConfigError("variant 'image' is the warm-start classifier: train it with warm_start_epochs, epochs=0 "
+                              "(or continue an image-only checkpoint with init_from and epochs)")
         return self
 
     def to_dict(self) -> dict[str, Any]:

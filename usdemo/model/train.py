@@ -135,7 +135,9 @@ def _stages(cfg: TrainConfig) -> list[tuple[str, str, int]]:
     stages = []
     if cfg.warm_epochs:
         stages.append(("warm", IMAGE_ONLY, cfg.warm_epochs))
-    if cfg.epochs and cfg.variant != IMAGE_ONLY:
+    if cfg.epochs and (cfg.variant != IMAGE_ONLY or cfg.init_from):
+        # an image-only model started from a checkpoint goes on training as the second stage
+        # (the ablation's equal budget: every model gets the same epochs after the warm start)
         stages.append(("joint", cfg.variant, cfg.epochs))
     return stages
 
@@ -315,6 +317,39 @@ def _final_report(folder: _RunFolder, data, split, settings, cfg, device):
     return result, test_scores
 
 
+def _checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, variant, stage, epoch, global_epoch,
+                best, row) -> dict:
+    return {
+        "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+        "scaler": settings.scaler.state_dict() if settings.scaler is not None else None,
+        "epoch": epoch, "stage": stage, "global_epoch": global_epoch, "variant": variant,
+        "config": cfg.to_dict(), "normalization": norm.to_dict(),
+        "architecture": {"variant": variant, "backbone": cfg.backbone,
+                         "image_size": cfg.input_size, "dropout": cfg.dropout},
+        "split": split_info, "data_fingerprint": frames.fingerprint(), "world_size": ctx.world_size,
+        "best": best, "metrics": row,
+    }
+
+
+def _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers, folder, frames, norm, split_info,
+                     variant, global_epoch, stage, train_accuracy=math.nan):
+    """Score the stage's starting model on validation and keep it as the first best (epoch 0);
+    ``train_accuracy`` is the one measured when that model was trained."""
+    val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers)
+    if not val:
+        return None
+    row = {"global_epoch": global_epoch, "stage": stage, "epoch": 0, "train_loss": math.nan,
+           "train_accuracy": float(train_accuracy), "lr": optimizer.param_groups[0]["lr"], "seconds": 0.0, "samples_per_s": math.nan,
+           **val}
+    if folder.out is not None:
+        state = _checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, variant, stage, 0,
+                            global_epoch, dict(row), row)
+        folder.best = str(save_checkpoint(folder.out / "best.pt", state))
+    yield Progress("eval", stage, 0, cfg.epochs, metrics=row,
+                   message="the starting model scored on validation (epoch 0, a checkpoint it may keep)")
+    return dict(row)
+
+
 def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, opener=None):
     """Train a quality model. Yields :class:`Progress`; the last event carries a :class:`FitResult`.
 
@@ -372,6 +407,14 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
             sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank,
                                          shuffle=True, seed=cfg.seed + 1000 * si, drop_last=False)
             loader = make_loader(train_set, cfg.batch_size, sampler, workers, pin_memory=device.type == "cuda")
+            if (restore is None and si == len(stages) - 1 and cfg.start_candidate and stage == "joint"
+                    and (warm_state is not None or cfg.init_from)):
+                # epoch 0 of the last stage (the warm start itself) is a checkpoint validation may choose:
+                # a second stage that only hurts falls back on where it began
+                start_train = (last_row if warm_state is not None
+                               else (load_checkpoint(cfg.init_from).get("metrics") or {})).get("train_accuracy", math.nan)
+                best = yield from _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers, folder,
+                                                   frames, norm, split_info, variant, global_epoch, stage, start_train)
             for epoch in range(first, n_epochs):
                 sampler.set_epoch(epoch)
                 torch.manual_seed(_seed(cfg.seed, si, epoch))
@@ -393,16 +436,8 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 is_best = si == len(stages) - 1 and _better(last_row, best)
                 if is_best:
                     best = dict(last_row)
-                folder.save({
-                    "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                    "scaler": settings.scaler.state_dict() if settings.scaler is not None else None,
-                    "epoch": epoch + 1, "stage": stage, "global_epoch": global_epoch, "variant": variant,
-                    "config": cfg.to_dict(), "normalization": norm.to_dict(),
-                    "architecture": {"variant": variant, "backbone": cfg.backbone,
-                                     "image_size": cfg.input_size, "dropout": cfg.dropout},
-                    "split": split_info, "data_fingerprint": frames.fingerprint(), "world_size": ctx.world_size,
-                    "best": best, "metrics": last_row,
-                }, last_row, is_best)
+                folder.save(_checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, variant, stage,
+                                        epoch + 1, global_epoch, best, last_row), last_row, is_best)
                 ctx.barrier()
                 yield Progress("epoch", stage, epoch + 1, n_epochs, loss=summary["loss"], metrics=last_row)
             if stage == "warm":

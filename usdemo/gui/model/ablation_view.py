@@ -114,7 +114,7 @@ class AblationView(QWidget):
             self.message.emit("error", str(exc))
             return
         folds = min(self.runs.value(), len({s.subject for s in self.train_view.statuses if s.usable}))
-        per_run = len(VARIANTS) + (1 if base.warm_epochs else 0)
+        per_run = len(VARIANTS) + (2 if base.warm_epochs else 0)  # the warm start, then image-only goes on beside Net1-4
         self.total, self.done = folds * per_run, 0
         self.progress.setRange(0, self.total)
         self.progress.setValue(0)
