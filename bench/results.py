@@ -96,8 +96,8 @@ def study_facts(folder: Path) -> dict:
     return out
 
 
-QUICK = {"subjects": 6, "seconds": 8.0, "video_fps": 4.0, "size": (64, 64), "folds": 3, "seeds": 2, "epochs": 1,
-         "warm_start_epochs": 1, "variants": ["net1", "net4"], "image_size": 32}
+QUICK = {"subjects": 4, "seconds": 6.0, "video_fps": 4.0, "size": (48, 48), "folds": 2, "seeds": 2, "epochs": 1,
+         "warm_start_epochs": 1, "variants": ["net4"], "image_size": 32, "bootstrap": 100}
 
 
 def parse(argv=None):
@@ -115,6 +115,7 @@ def parse(argv=None):
     ap.add_argument("--epochs", type=int, default=3, help="epochs every model trains after the warm start")
     ap.add_argument("--warm-start-epochs", type=int, default=3)
     ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net3", "net4"])
+    ap.add_argument("--bootstrap", type=int, default=2000, help="subject resamples for the force-use intervals")
     ap.add_argument("--random-split", action="store_true", help="add the leaky random-frame run beside")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads per process")
     ap.add_argument("--jobs", type=int, default=1, help="training processes in parallel (each one fold and seed at a time)")
@@ -176,7 +177,7 @@ def parallel_parts(args, n: int) -> None:
         raise SystemExit(f"a training process failed (exit codes {codes}); rerun: finished models are kept")
 
 
-def statistics(held, frames, variants) -> dict:
+def statistics(held, frames, variants, boot: int) -> dict:
     from usdemo.model.ablation_stats import comparisons, force_use, per_subject, run_to_run
 
     table = per_subject(held, frames)
@@ -187,10 +188,10 @@ def statistics(held, frames, variants) -> dict:
                             for metric in ("balanced_accuracy", "truth_balanced_accuracy")},
             "run_to_run": {m: {metric: run_to_run(table, m, metric)
                                for metric in ("balanced_accuracy", "truth_balanced_accuracy")} for m in models},
-            "force_use": force_use(held, frames)}
+            "force_use": force_use(held, frames, boot=boot)}
 
 
-def ceiling_figures(frames, splits, seed: int) -> dict:
+def ceiling_figures(frames, splits, seed: int, boot: int) -> dict:
     from usdemo.model.ablation_stats import comparisons, force_use, per_subject
     from usdemo.model.ceiling import ceiling
 
@@ -199,7 +200,7 @@ def ceiling_figures(frames, splits, seed: int) -> dict:
     pairs = [("image truth + wrench", "image truth, learned"), ("image truth, learned", "image truth")]
     return {"per_subject": table, "comparisons": {m: comparisons(table, pairs, m)
                                                   for m in ("balanced_accuracy", "truth_balanced_accuracy")},
-            "force_use": force_use(held, frames, baseline="image truth, learned")}
+            "force_use": force_use(held, frames, baseline="image truth, learned", boot=boot)}
 
 
 def record_commit(out: Path, commit: dict) -> list[str]:
@@ -244,9 +245,9 @@ def main(argv=None) -> int:
 
     frames = collect_frames([str(folder)], labels="merged")
     held = read_held_out(out)
-    figures = statistics(held, frames, list(args.variants))
+    figures = statistics(held, frames, list(args.variants), args.bootstrap)
     splits = make_folds(frames.subject, "kfold", args.folds, args.seed)
-    ceiling = ceiling_figures(frames, splits, args.seed)
+    ceiling = ceiling_figures(frames, splits, args.seed, args.bootstrap)
     timings["statistics_s"] = round(time.perf_counter() - t0, 1)
     trained_s = sum(r.get("seconds") or 0.0 for r in result.rows)
     size = " ".join(str(v) for v in args.size)

@@ -1,12 +1,13 @@
-"""Generate docs/results.md and docs/img/ablation.png from docs/results.json alone.
+"""Generate docs/results.md and its charts (docs/img/ablation.png, docs/img/ablation-box.png) from docs/results.json alone.
 
     PYTHONPATH=. .venv/bin/python bench/results_doc.py [docs/results.json] [--check]
 
-Every number and every sentence that interprets one is computed here from the rows
-of the results file (paired differences over the folds, paired t-test at n-1 degrees
-of freedom, Wilcoxon signed-rank test, 95% confidence intervals; scipy.stats).
-``--check`` only compares the existing docs/results.md with what the file gives
-(exit 1 on any difference), as tests/model/test_results_doc.py does.
+Every number and every sentence that interprets one is computed here from the results
+file: the comparisons paired by held-out subject (bench/results.py computed them with
+usdemo.model.ablation_stats: paired t-test at n-1 degrees of freedom and Wilcoxon,
+Holm-corrected, 95 % intervals, the difference detectable at 80 % power), the force-use
+AUCs and the phantom's ceiling. ``--check`` only compares the existing docs/results.md
+with what the file gives (exit 1 on any difference), as tests/model/test_results_doc.py does.
 """
 
 from __future__ import annotations
@@ -18,35 +19,33 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from usdemo.model.ablation import MODEL_INPUTS, MODEL_TITLES, PAPER  # noqa: E402
 
-TARGET_GAIN = 0.03  # issue 10: Net2/Net4 above image-only by >= 3 points of balanced accuracy
-TARGET_P = 0.05
-TARGET_REJECT_NET = 0.70  # share of look-ok force-bad frames that Net2/Net4 must reject
-TARGET_REJECT_IMAGE = 0.30  # ... and that the image-only model may reject at most
+ORDER = ["image", "net1", "net2", "net3", "net4", "net2+ref", "net4+ref"]
+CEILING = ["image truth", "image truth, learned", "image truth + wrench"]
+METRIC_WORDS = {"balanced_accuracy": "balanced accuracy against the votes",
+                "truth_balanced_accuracy": "balanced accuracy against the truth"}
 
 
 def _nan(v):
     return math.nan if v is None else float(v)
 
 
-def _fold_rows(doc):
-    return [r for r in doc["rows"] if r.get("chosen_on") != "random"]
+def _models(doc) -> list[str]:
+    present = set(doc["per_subject"])
+    return [m for m in ORDER if m in present]
 
 
-def _models(rows):
-    order = ["image", "net1", "net2", "net3", "net4", "net2+ref", "net4+ref"]
-    present = {r["model"] for r in rows}
-    return [m for m in order if m in present]
+def _title(m: str) -> str:
+    return MODEL_TITLES.get(m, m)
 
 
-def _values(rows, model, metric) -> dict:
-    return {r["run"]: _nan(r[metric]) for r in rows if r["model"] == model}
+def _subject_values(table: dict, model: str, metric: str) -> list[float]:
+    return [float(np.nanmean(v)) for _, v in sorted(table[model][metric].items())]
 
 
 def _ms(values) -> str:
@@ -56,71 +55,85 @@ def _ms(values) -> str:
     return f"{v.mean():.3f} ± {v.std(ddof=1):.3f}" if len(v) > 1 else f"{v.mean():.3f}"
 
 
-def paired(rows, a: str, b: str, metric: str) -> dict | None:
-    """a minus b over the folds both ran: mean, 95% CI, paired t-test (df n-1), Wilcoxon."""
-    va, vb = _values(rows, a, metric), _values(rows, b, metric)
-    runs = sorted(k for k in va if k in vb and not (math.isnan(va[k]) or math.isnan(vb[k])))
-    d = np.array([va[k] - vb[k] for k in runs])
-    if len(d) < 2:
-        return None
-    n, df = len(d), len(d) - 1
-    mean, sd = float(d.mean()), float(d.std(ddof=1))
-    half = float(stats.t.ppf(0.975, df) * sd / math.sqrt(n))
-    if sd == 0:
-        t_stat, p_t = (math.inf if mean else math.nan), (0.0 if mean else 1.0)
-    else:
-        res = stats.ttest_rel([va[k] for k in runs], [vb[k] for k in runs])
-        t_stat, p_t = float(res.statistic), float(res.pvalue)
-    nonzero = d[d != 0]
-    p_w = float(stats.wilcoxon(nonzero).pvalue) if len(nonzero) >= 1 else 1.0
-    return {"a": a, "b": b, "metric": metric, "n": n, "df": df, "mean": mean, "sd": sd, "ci": (mean - half, mean + half),
-            "t": t_stat, "p_t": p_t, "p_w": p_w, "wins": int((d > 0).sum())}
+def _pts(v: float) -> str:
+    return "n/a" if v is None or math.isnan(v) else f"{100 * v:+.1f}"
 
 
-def _sentence(c: dict, what: str) -> str:
-    direction = "higher" if c["mean"] > 0 else "lower"
-    signif = (f"significant at the 5% level (paired t-test, t({c['df']}) = {c['t']:.2f}, p = {c['p_t']:.3f})"
-              if c["p_t"] < TARGET_P else
-              f"not significant at the 5% level (paired t-test, t({c['df']}) = {c['t']:.2f}, p = {c['p_t']:.3f})")
-    return (f"- {MODEL_TITLES[c['a']]} vs {MODEL_TITLES[c['b']]}, {what}: {c['mean']:+.3f} "
-            f"(95% CI {c['ci'][0]:+.3f} to {c['ci'][1]:+.3f}; {direction} in {c['wins'] if c['mean'] > 0 else c['n'] - c['wins']} "
-            f"of {c['n']} folds), {signif}; Wilcoxon signed-rank p = {c['p_w']:.3f}"
-            + (f" (with {c['n']} folds the smallest two-sided Wilcoxon p is {2 / 2 ** c['n']:.3f})." if c["n"] < 7 else "."))
+def _p(v) -> str:
+    v = _nan(v)
+    return "n/a" if math.isnan(v) else (f"{v:.3f}" if v >= 0.001 else f"{v:.1e}")
+
+
+def significant(c: dict) -> bool:
+    """Both tests below 5 % after Holm's correction over the family."""
+    return _nan(c.get("p_t_holm")) < 0.05 and _nan(c.get("p_wilcoxon_holm")) < 0.05
+
+
+def sentence(c: dict) -> str:
+    """One computed sentence for one comparison."""
+    what = METRIC_WORDS[c["metric"]]
+    lo, hi = c["ci95"]
+    head = (f"- {_title(c['a'])} vs {_title(c['b'])}, {what}: {_pts(c['mean'])} points (95 % CI {_pts(lo)} to "
+            f"{_pts(hi)}; higher on {c['higher']} of {c['n']} subjects, lower on {c['lower']}); paired t({c['df']}) = "
+            f"{_nan(c['t']):.2f}, p = {_p(c['p_t'])} (Holm {_p(c['p_t_holm'])}); Wilcoxon p = {_p(c['p_wilcoxon'])} "
+            f"(Holm {_p(c['p_wilcoxon_holm'])}). ")
+    if significant(c):
+        return head + f"{'Higher' if c['mean'] > 0 else 'Lower'}, significant after Holm's correction by both tests."
+    return head + (f"Not significant after Holm's correction; with this sd of the differences ({100 * c['sd']:.1f} points) "
+                   f"the design detects {100 * c['detectable_80']:.1f} points at 80 % power "
+                   f"({100 * c['detectable_80_holm']:.1f} at Holm's strictest level).")
 
 
 def chart(doc, path: Path) -> Path:
     from usdemo.model.chart import bar_chart
 
-    rows = _fold_rows(doc)
-    models = _models(rows)
+    models = _models(doc)
+    table = doc["per_subject"]
     series = {}
-    for label, metric in (("balanced acc. (votes)", "val_balanced_accuracy"),
-                          ("balanced acc. (truth)", "truth_balanced_accuracy"),
-                          ("look-ok force-bad rejected", "force_only_bad_rejected")):
-        means, sds = [], []
-        for m in models:
-            v = np.array([x for x in _values(rows, m, metric).values() if not math.isnan(x)])
-            means.append(float(v.mean()) if len(v) else math.nan)
-            sds.append(float(v.std(ddof=1)) if len(v) > 1 else 0.0)
-        series[label] = (means, sds)
-    folds = len({r["run"] for r in rows})
+    for label, metric in (("balanced acc. (votes)", "balanced_accuracy"), ("balanced acc. (truth)", "truth_balanced_accuracy")):
+        vals = [np.array(_subject_values(table, m, metric)) for m in models]
+        series[label] = ([float(np.nanmean(v)) for v in vals], [float(np.nanstd(v, ddof=1)) for v in vals])
+    fu = doc["force_use"]
+    series["look-ok AUC (force)"] = ([fu[m]["auc"] for m in models],
+                                     [float(np.nanstd(fu[m]["auc_per_seed"], ddof=1)) if len(fu[m]["auc_per_seed"]) > 1
+                                      else 0.0 for m in models])
     t = doc["training"]
-    title = f"{t['backbone']} {t['image_size']}px, {folds}-fold by subject: mean +- sd over folds"
-    return bar_chart([MODEL_TITLES[m] for m in models], series, path, title=title)
+    title = (f"{t['backbone']} {t['image_size']}px, {t['folds']}-fold by subject, {t['seeds']} seeds: "
+             f"mean +- sd over subjects (AUC: over seeds)")
+    return bar_chart([_title(m) for m in models], series, path, title=title, ylabel="balanced accuracy / AUC")
+
+
+def box(doc, path: Path) -> Path:
+    from usdemo.model.chart import box_chart
+
+    models = _models(doc)
+    table = doc["per_subject"]
+    values = [_subject_values(table, m, "balanced_accuracy") for m in models]
+    refs = [PAPER.get(m, {}).get("val_accuracy") for m in models]
+    t = doc["training"]
+    n = len(values[0]) if values else 0
+    title = f"Held-out balanced accuracy (votes), {n} subjects, each the mean of {t['seeds']} seeds"
+    return box_chart([_title(m) for m in models], values, path, title=title, references=refs,
+                     reference_label="paper: validation accuracy (its own split)", y_range=(0.3, 1.0))
+
+
+def _minutes(seconds) -> str:
+    return f"{_nan(seconds) / 60:.1f} min"
 
 
 def markdown(doc) -> str:
-    rows = _fold_rows(doc)
-    models = _models(rows)
-    folds = sorted({r["run"] for r in rows})
+    models = _models(doc)
+    table = doc["per_subject"]
     sim, t, subj = doc["simulation"], doc["training"], doc["subjects"]
     good = np.array([s["good_truth"] for s in subj.values()])
     good_m = np.array([s["good_merged"] for s in subj.values()])
     frames = np.array([s["frames"] for s in subj.values()])
     fob = np.array([s["force_only_bad"] for s in subj.values()])
     agree = np.array([s["merged_agrees_with_truth"] for s in subj.values()])
-    overall_good = float((good * frames).sum() / frames.sum())
-    overall_fob = float((fob * frames).sum() / frames.sum())
+    n_subj = len(next(iter(table[models[0]]["balanced_accuracy"].values()), [])) if models else 0
+    n_pairs = len(table[models[0]]["balanced_accuracy"]) if models else 0
+    tim = doc.get("timings", {})
+    commits = doc.get("trained_by_commits", [])
     lines = [
         "# Results: the ablation on the phantom",
         "",
@@ -128,13 +141,19 @@ def markdown(doc) -> str:
         "",
         f"Generated from `docs/results.json`: commit `{doc['commit'][:12]}`{' (with uncommitted changes)' if doc['dirty'] else ''}, "
         f"phantom `{doc['phantom_version']}`, usdemo {doc['usdemo_version']}, torch {doc['torch_version']}, "
-        f"{doc['threads']} CPU thread(s), {doc['elapsed_s'] / 60:.1f} min. Commands:",
+        f"{doc['threads']} CPU thread(s) per process, {doc.get('jobs', 1)} process(es). "
+        f"Models trained by commit(s) {', '.join(f'`{c[:12]}`' for c in commits) or 'n/a'}. "
+        f"Time: simulation {_minutes(tim.get('simulate_s'))}, training {_minutes(tim.get('ablation_s'))} "
+        f"(the models' own times add up to {_minutes(t.get('model_seconds_sum'))}), statistics "
+        f"{_minutes(tim.get('statistics_s'))}; {_minutes(doc['elapsed_s'])} in all for this run"
+        + (" (models trained by an earlier run were read back)" if _nan(tim.get("ablation_s")) < 0.5 * _nan(t.get("model_seconds_sum")) / max(1, doc.get("jobs", 1)) else "")
+        + ". Commands:",
         "",
         "```",
         doc["commands"]["results"],
         "# the study it simulates (and caches, keyed on the phantom version):",
         doc["commands"]["study"],
-        "# this page and the chart:",
+        "# this page and the charts:",
         doc["commands"]["doc"],
         "```",
         "",
@@ -142,85 +161,78 @@ def markdown(doc) -> str:
         "",
         f"- **Data**: {len(subj)} simulated subjects (`usdemo simulate-study`), {sim['seconds']:g} s each at "
         f"{sim['video_fps']:g} fps: {int(frames.sum())} labelled frames. Good by the phantom's truth: "
-        f"{overall_good:.1%} overall, {good.min():.1%} to {good.max():.1%} per subject "
-        f"({int(((good >= 0.30) & (good <= 0.45)).sum())} of {len(good)} subjects inside 30-45%; the paper: 37.8%). "
-        f"Good by the annotators' merged votes: {float((good_m * frames).sum() / frames.sum()):.1%}; the merged votes agree "
-        f"with the truth on {float((agree * frames).sum() / frames.sum()):.1%} of frames.",
+        f"{float((good * frames).sum() / frames.sum()):.1%} overall, {good.min():.1%} to {good.max():.1%} per subject "
+        f"(the paper: 37.8%). Good by the annotators' merged votes: {float((good_m * frames).sum() / frames.sum()):.1%}; "
+        f"the merged votes agree with the truth on {float((agree * frames).sum() / frames.sum()):.1%} of frames.",
         f"- Frames that look acceptable (view and coupling) but are unacceptable by force (compression or shear): "
-        f"{overall_fob:.1%} of all frames ({fob.min():.1%} to {fob.max():.1%} per subject).",
-        f"- **Labels**: the models learn from the annotators' merged votes (`labels={t['labels']}`); every test "
-        "fold is scored against those votes and against the phantom's truth.",
-        f"- **Split**: grouped {t['folds']}-fold by subject. In each fold the fold's subjects are the test set, "
-        f"scored once; {t['val_share_of_training_subjects']:.0%} of the training subjects are set aside as validation, "
-        "and each model's checkpoint is the epoch with the best validation balanced accuracy.",
-        f"- **Models**: the CPU preset (`--backbone {t['backbone']}`, {t['image_size']}x{t['image_size']}, from scratch); "
-        f"per fold an image-only classifier trained {t['warm_start_epochs']} epoch(s), whose chosen checkpoint warm-starts "
-        f"each of {', '.join(MODEL_TITLES[m] for m in models if m != 'image')} for {t['epochs']} epoch(s); SGD lr {t['lr']:g}, "
-        f"momentum {t['momentum']:g}, batch {t['batch_size']}. \"+ ref\" adds Fz over the recording's causal force "
-        "reference (median Fz of the two seconds after the first second of stable contact) as a force input.",
+        f"{float((fob * frames).sum() / frames.sum()):.1%} of all frames ({fob.min():.1%} to {fob.max():.1%} per subject).",
+        f"- **Labels**: the models learn from the annotators' merged votes (`labels={t['labels']}`); every held-out "
+        "subject is scored against those votes and against the phantom's truth.",
+        f"- **Split**: grouped {t['folds']}-fold by subject, so every subject is held out exactly once; in each fold "
+        f"{t['val_share_of_training_subjects']:.0%} of the training subjects are set aside as validation, and each "
+        "model's checkpoint is the epoch with the best validation balanced accuracy. The test subjects are scored once.",
+        f"- **Models** ({', '.join(_title(m) for m in models)}, as the paper defines Net1-Net4): the CPU preset "
+        f"(`--backbone {t['backbone']}`, {t['image_size']}x{t['image_size']}, from scratch). Per fold and seed one "
+        f"image-only classifier is trained {t['warm_start_epochs']} epoch(s) (the paper's warm start); every model "
+        f"then starts from it and trains {t['epochs']} more epoch(s): Net1-Net4 jointly, the image-only model alone, "
+        "so every model has the same budget, and each may keep its start (epoch 0 is a checkpoint validation may "
+        f"choose). SGD lr {t['lr']:g}, momentum {t['momentum']:g}, batch {t['batch_size']}; {t['seeds']} seeds per fold.",
+        f"- **Pairing**: each model's figure for a subject is the mean over its {n_subj} seeds; models are compared on "
+        f"the {n_pairs} subjects (pairs), never on folds.",
         "",
-        f"## Ablation: mean ± sd over {len(folds)} folds (test subjects)",
+        f"## Ablation: {n_pairs} held-out subjects, {t['seeds']} seeds each",
         "",
-        "| model | inputs | balanced acc. (votes) | accuracy (votes) | ROC-AUC (votes) | balanced acc. (truth) "
-        "| look-ok force-bad rejected | train accuracy |",
+        "Mean ± sd over subjects of the seed-averaged figure; run-to-run sd: the sd over seeds of the mean over "
+        "subjects, and (in brackets) the mean over subjects of each subject's sd over seeds.",
+        "",
+        "| model | inputs | balanced acc. (votes) | balanced acc. (truth) | accuracy (votes) | run-to-run sd (votes) "
+        "| epoch 0 kept | train accuracy |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    rows = [r for r in doc["rows"] if r.get("chosen_on") != "random"]
     for m in models:
-        cells = [_ms(_values(rows, m, k).values()) for k in ("val_balanced_accuracy", "val_accuracy", "val_roc_auc",
-                                                             "truth_balanced_accuracy", "force_only_bad_rejected",
-                                                             "train_accuracy")]
-        lines.append(f"| {MODEL_TITLES[m]} | {MODEL_INPUTS[m]} | " + " | ".join(cells) + " |")
-    lines += ["", "![Ablation bar chart](img/ablation.png)", "", "## What the folds say", ""]
-    checks = []
-    for m in [x for x in models if x != "image"]:
-        for metric, what in (("val_balanced_accuracy", "test balanced accuracy against the votes"),
-                             ("truth_balanced_accuracy", "test balanced accuracy against the truth")):
-            c = paired(rows, m, "image", metric)
-            if c is not None:
-                lines.append(_sentence(c, what))
-                checks.append(c)
-    c = paired(rows, "net4+ref", "net4", "val_balanced_accuracy") if {"net4", "net4+ref"} <= set(models) else None
-    if c is not None:
-        lines.append(_sentence(c, "test balanced accuracy against the votes"))
-    lines += ["", "## Targets", ""]
-    for m in ("net2", "net4"):
-        c = next((x for x in checks if x["a"] == m and x["metric"] == "val_balanced_accuracy"), None)
-        if c is None:
-            continue
-        met = c["mean"] >= TARGET_GAIN and c["p_t"] < TARGET_P and c["mean"] > 0
-        lines.append(f"- {MODEL_TITLES[m]} above image-only by >= {TARGET_GAIN * 100:.0f} points with p < {TARGET_P}: "
-                     f"{'met' if met else 'missed'} ({c['mean'] * 100:+.1f} points, p = {c['p_t']:.3f}).")
-    reject = {m: np.nanmean(list(_values(rows, m, "force_only_bad_rejected").values())) for m in models}
-    for m in ("net2", "net4"):
-        if m in reject:
-            lines.append(f"- {MODEL_TITLES[m]} rejects >= {TARGET_REJECT_NET:.0%} of the look-ok force-bad test frames: "
-                         f"{'met' if reject[m] >= TARGET_REJECT_NET else 'missed'} ({reject[m]:.1%}).")
-    if "image" in reject:
-        lines.append(f"- The image-only model rejects <= {TARGET_REJECT_IMAGE:.0%} of them: "
-                     f"{'met' if reject['image'] <= TARGET_REJECT_IMAGE else 'missed'} ({reject['image']:.1%}).")
-    leaky = [r for r in doc["rows"] if r.get("chosen_on") == "random"]
-    if leaky:
-        lines += ["", "## Beside: a random frame split (leaky)", "",
-                  "One run on a random 20% of the frames as validation, the rest for training: neighbouring, "
-                  "nearly identical frames of the same subjects fall on both sides, which is what the paper's "
-                  "unstated split may have measured. Not comparable with the folds above.", "",
-                  "| model | balanced acc. (votes) | accuracy (votes) | balanced acc. (truth) |", "|---|---|---|---|"]
-        for r in leaky:
-            lines.append(f"| {MODEL_TITLES[r['model']]} (leaky) | {_nan(r['val_balanced_accuracy']):.3f} | "
-                         f"{_nan(r['val_accuracy']):.3f} | {_nan(r['truth_balanced_accuracy']):.3f} |")
-        for m in [x for x in ("net2", "net4") if x in {r["model"] for r in leaky}]:
-            img = next((r for r in leaky if r["model"] == "image"), None)
-            mine = next(r for r in leaky if r["model"] == m)
-            if img is not None:
-                gap = _nan(mine["val_balanced_accuracy"]) - _nan(img["val_balanced_accuracy"])
-                fold_mean = np.nanmean(list(_values(rows, m, "val_balanced_accuracy").values()))
-                lines.append("")
-                lines.append(f"- {MODEL_TITLES[m]} on the leaky split: {_nan(mine['val_balanced_accuracy']):.3f}, "
-                             f"{_nan(mine['val_balanced_accuracy']) - fold_mean:+.3f} against its mean over the "
-                             f"subject folds; {gap:+.3f} against the image-only model on the same split.")
+        rr = doc["run_to_run"][m]["balanced_accuracy"]
+        mine = [r for r in rows if r["model"] == m]
+        kept = sum(1 for r in mine if int(r["best_epoch"]) == 0)
+        lines.append(f"| {_title(m)} | {MODEL_INPUTS[m]} | {_ms(_subject_values(table, m, 'balanced_accuracy'))} | "
+                     f"{_ms(_subject_values(table, m, 'truth_balanced_accuracy'))} | "
+                     f"{_ms(_subject_values(table, m, 'accuracy'))} | {_nan(rr['sd_of_mean']):.3f} "
+                     f"({_nan(rr['mean_subject_sd']):.3f}) | {kept} of {len(mine)} | "
+                     f"{_ms([_nan(r['train_accuracy']) for r in mine])} |")
+    lines += ["", "![Held-out balanced accuracy per subject, one box per model, the paper's bars beside]"
+              "(img/ablation-box.png)", "", "![Means over subjects](img/ablation.png)", "",
+              "## Comparisons, paired by held-out subject", "",
+              "Each variant against image-only, and Net4 against Net1-Net3: a family of "
+              f"{len(doc['comparisons']['balanced_accuracy'])} comparisons per metric, Holm-corrected. 'Detectable' "
+              "is the smallest mean difference a paired t-test on these pairs finds with 80 % power at 5 % (two-sided), "
+              "given the measured sd of the differences.", "",
+              "| comparison | metric | difference (points) | 95 % CI | p (t) | Holm | p (Wilcoxon) | Holm | detectable (80 %) |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for metric in ("balanced_accuracy", "truth_balanced_accuracy"):
+        for c in doc["comparisons"][metric]:
+            lo, hi = c["ci95"]
+            lines.append(f"| {_title(c['a'])} - {_title(c['b'])} | {'votes' if metric == 'balanced_accuracy' else 'truth'} "
+                         f"| {_pts(c['mean'])} | {_pts(lo)} to {_pts(hi)} | {_p(c['p_t'])} | {_p(c['p_t_holm'])} | "
+                         f"{_p(c['p_wilcoxon'])} | {_p(c['p_wilcoxon_holm'])} | {100 * _nan(c['detectable_80']):.1f} |")
+    lines += ["", "### What the comparisons say", ""]
+    lines += [sentence(c) for c in doc["comparisons"]["balanced_accuracy"]]
+    net4 = [c for c in doc["comparisons"]["balanced_accuracy"] if c["a"] == "net4" and c["b"] != "image"]
+    if net4:
+        beats = [c for c in net4 if significant(c) and c["mean"] > 0]
+        worse = [c for c in net4 if significant(c) and c["mean"] < 0]
+        lines += ["", "**The paper's question, does Net4 beat Net1-Net3?** " + (
+            f"Net4 is significantly above {', '.join(_title(c['b']) for c in beats)}" if beats else
+            "Net4 is significantly above none of them")
+            + (f", significantly below {', '.join(_title(c['b']) for c in worse)}" if worse else "")
+            + f" (Holm over the family; smallest detectable difference in these {len(net4)} comparisons "
+            f"{100 * min(_nan(c['detectable_80']) for c in net4):.1f} to {100 * max(_nan(c['detectable_80']) for c in net4):.1f} points)."]
+    lines += force_section(doc, models)
+    lines += ceiling_section(doc)
+    lines += targets(doc, models)
     lines += ["", "## Beside the paper", "",
               "Deng et al. (2021) report, for their VGG-16 (ImageNet) models on 5995 real frames of 5 volunteers "
-              "(split not stated):", "", "| model | train accuracy | validation accuracy |", "|---|---|---|"]
+              "(split not stated; each model trained 5 times, shown as a histogram):", "",
+              "| model | train accuracy | validation accuracy |", "|---|---|---|"]
     names = {"image": "image-only VGG-16 classifier", "net4": "full model (Net4 here)"}
     for m, v in PAPER.items():
         lines.append(f"| {names.get(m, MODEL_TITLES[m])} | {v['train_accuracy']:.4f} | {v['val_accuracy']:.4f} |")
@@ -230,12 +242,91 @@ def markdown(doc) -> str:
     return "\n".join(lines)
 
 
+def force_section(doc, models) -> list[str]:
+    fu = doc["force_use"]
+    ceil = doc.get("ceiling", {}).get("force_use", {})
+    any_model = fu[models[0]]
+    lines = ["", "## Force use, measured directly", "",
+             f"Among the held-out frames that look acceptable (the phantom's image part of q* >= 0.5: "
+             f"{any_model['n_force_ok'] + any_model['n_force_bad']} frames, {any_model['n_force_bad']} of them bad by force), "
+             "the ROC-AUC with which p_good separates the good ones from the force-bad ones (0.5: force is not used), "
+             "and at the threshold the share of force-bad frames rejected and of force-ok frames accepted. Mean over "
+             "seeds of the pooled held-out frames; the difference to image-only with a 95 % interval from resampling "
+             "subjects.", "",
+             "| model | look-ok AUC | vs image-only | force-bad rejected | force-ok accepted |", "|---|---|---|---|---|"]
+    for m in models:
+        f = fu[m]
+        vs = f.get("vs_image")
+        cell = (f"{_pts(vs['difference'])} points ({_pts(vs['ci95'][0])} to {_pts(vs['ci95'][1])})" if vs else "-")
+        lines.append(f"| {_title(m)} | {f['auc']:.3f} | {cell} | {f['rejected']:.1%} | {f['accepted']:.1%} |")
+    for name in CEILING:
+        if name in ceil:
+            f = ceil[name]
+            lines.append(f"| ceiling: {name} | {f['auc']:.3f} | - | {f['rejected']:.1%} | {f['accepted']:.1%} |")
+    for m in ("net2", "net4"):
+        if m in fu and fu[m].get("vs_image"):
+            vs = fu[m]["vs_image"]
+            lo, hi = vs["ci95"]
+            verdict = ("above image-only (the interval excludes 0)" if lo > 0 else
+                       "below image-only (the interval excludes 0)" if hi < 0 else "not distinguishable from image-only")
+            top = ceil.get("image truth + wrench", {}).get("auc")
+            lines.append("")
+            lines.append(f"- {_title(m)}'s look-ok AUC {fu[m]['auc']:.3f} is {verdict}: {_pts(vs['difference'])} points, "
+                         f"95 % CI {_pts(lo)} to {_pts(hi)}"
+                         + (f"; the ceiling with the wrench reaches {top:.3f}." if top is not None else "."))
+    return lines
+
+
+def ceiling_section(doc) -> list[str]:
+    c = doc.get("ceiling")
+    if not c:
+        return []
+    table = c["per_subject"]
+    lines = ["", "## The phantom's ceiling", "",
+             "Predictors that read the phantom's image truth (q_image: the view and the coupling, what a perfect "
+             "image reader knows), on the same folds and subjects, scored the same way: `image truth` is p_good = "
+             "q_image; `image truth, learned` a gradient-boosted classifier (scikit-learn) on q_image alone, trained on "
+             "each fold's training subjects and votes; `image truth + wrench` the same on q_image and the measured "
+             "wrench. The difference between the last two is what the wrench can add to a perfect image.", "",
+             "| predictor | balanced acc. (votes) | balanced acc. (truth) |", "|---|---|---|"]
+    for name in CEILING:
+        if name in table:
+            lines.append(f"| {name} | {_ms(_subject_values(table, name, 'balanced_accuracy'))} | "
+                         f"{_ms(_subject_values(table, name, 'truth_balanced_accuracy'))} |")
+    lines.append("")
+    for metric in ("balanced_accuracy", "truth_balanced_accuracy"):
+        for comp in c["comparisons"][metric]:
+            lines.append(sentence(comp))
+    return lines
+
+
+def targets(doc, models) -> list[str]:
+    table = doc["per_subject"]
+    ceil = doc.get("ceiling", {})
+    lines = ["", "## Read against the ceiling", ""]
+    if ceil:
+        gain = next((x for x in ceil["comparisons"]["balanced_accuracy"] if x["a"] == "image truth + wrench"), None)
+        top = float(np.nanmean(_subject_values(ceil["per_subject"], "image truth + wrench", "balanced_accuracy")))
+        best = max(models, key=lambda m: np.nanmean(_subject_values(table, m, "balanced_accuracy")))
+        best_v = float(np.nanmean(_subject_values(table, best, "balanced_accuracy")))
+        lines.append(f"- The best model here, {_title(best)}, reaches {best_v:.3f} balanced accuracy against the votes; a "
+                     f"perfect image reader with the wrench reaches {top:.3f}, so {100 * (top - best_v):.1f} points are "
+                     "left to the image model and the force branch together.")
+        if gain is not None:
+            lo, hi = gain["ci95"]
+            lines.append(f"- What force can add on this phantom: {_pts(gain['mean'])} points of balanced accuracy against "
+                         f"the votes (95 % CI {_pts(lo)} to {_pts(hi)}) for a learner that already reads the image "
+                         "perfectly; a target of gain from force above that cannot be met by any model.")
+    return lines
+
+
 def render(json_path, docs: Path | None = None) -> tuple[Path, Path]:
     json_path = Path(json_path)
     doc = json.loads(json_path.read_text())
     docs = docs or json_path.parent
     (docs / "img").mkdir(parents=True, exist_ok=True)
     png = chart(doc, docs / "img" / "ablation.png")
+    box(doc, docs / "img" / "ablation-box.png")
     md = docs / "results.md"
     md.write_text(markdown(doc))
     return md, png

@@ -1,13 +1,10 @@
 """docs/results.md is generated from docs/results.json alone, and its sentences are computed."""
 
 import json
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
-from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "bench"))
@@ -21,37 +18,40 @@ def test_results_md_matches_results_json():
         "docs/results.md disagrees with docs/results.json: run bench/results_doc.py"
 
 
-def test_results_json_has_provenance():
+def test_results_json_is_the_powered_design_with_provenance():
     doc = json.loads((ROOT / "docs" / "results.json").read_text())
-    assert len(doc["commit"]) == 40 and len(doc["phantom_version"]) == 12
-    assert {"results", "study", "doc"} <= set(doc["commands"]) and doc["torch_version"]
-    folds = {r["run"] for r in doc["rows"] if r["chosen_on"] != "random"}
-    assert len(folds) >= 2 and len(doc["subjects"]) >= 20
+    assert len(doc["commit"]) == 40 and len(doc["phantom_version"]) == 12 and doc["trained_by_commits"]
+    assert {"results", "study", "doc"} <= set(doc["commands"]) and doc["torch_version"] and not doc["quick"]
+    assert {"image", "net1", "net2", "net3", "net4"} <= set(doc["per_subject"])
+    per_subject = doc["per_subject"]["net4"]["balanced_accuracy"]
+    assert len(per_subject) >= 20 and all(len(v) >= 3 for v in per_subject.values())  # subjects x seeds
+    assert len(doc["subjects"]) >= 20 and doc["training"]["seeds"] >= 3
+    assert {"image truth", "image truth, learned", "image truth + wrench"} <= set(doc["ceiling"]["per_subject"])
 
 
-def _doc(gains):
-    rows = []
-    rng = np.random.default_rng(0)
-    for k, g in enumerate(gains, start=1):
-        base = 0.7 + 0.02 * rng.standard_normal()
-        for model, value in (("image", base), ("net4", base + g)):
-            rows.append({"run": k, "model": model, "chosen_on": "validation", "val_balanced_accuracy": value,
-                         "val_accuracy": value, "val_roc_auc": value, "truth_balanced_accuracy": value,
-                         "force_only_bad_rejected": 0.5, "train_accuracy": 0.9})
-    return rows
+def _comparison(mean, **changes):
+    c = {"a": "net4", "b": "image", "metric": "balanced_accuracy", "n": 24, "mean": mean, "sd": 0.05,
+         "ci95": [mean - 0.02, mean + 0.02], "t": 3.0, "df": 23, "p_t": 0.006, "p_wilcoxon": 0.01, "p_t_holm": 0.02,
+         "p_wilcoxon_holm": 0.03, "higher": 18, "lower": 6, "detectable_80": 0.03, "detectable_80_holm": 0.04}
+    return {**c, **changes}
 
 
-def test_paired_comparison_uses_n_minus_1_degrees_of_freedom():
-    gains = [0.05, 0.02, 0.04, 0.01, 0.03]
-    rows = _doc(gains)
-    c = results_doc.paired(rows, "net4", "image", "val_balanced_accuracy")
-    a = [r["val_balanced_accuracy"] for r in rows if r["model"] == "net4"]
-    b = [r["val_balanced_accuracy"] for r in rows if r["model"] == "image"]
-    assert c["df"] == 4 and c["p_t"] == pytest.approx(stats.ttest_rel(a, b).pvalue)
-    half = stats.t.ppf(0.975, 4) * np.std(gains, ddof=1) / math.sqrt(5)
-    assert c["ci"] == pytest.approx((np.mean(gains) - half, np.mean(gains) + half))
-    assert c["p_w"] == pytest.approx(stats.wilcoxon(np.array(a) - np.array(b)).pvalue)
-    sentence = results_doc._sentence(c, "x")
-    assert "t(4)" in sentence and "significant at the 5% level" in sentence and "not significant" not in sentence
-    noisy = results_doc.paired(_doc([0.05, -0.04, 0.01, -0.02, 0.02]), "net4", "image", "val_balanced_accuracy")
-    assert "not significant" in results_doc._sentence(noisy, "x")
+def test_a_sentence_calls_significant_only_what_both_tests_hold_after_holm():
+    assert "significant after Holm's correction by both tests" in results_doc.sentence(_comparison(0.04))
+    weak = results_doc.sentence(_comparison(0.04, p_wilcoxon_holm=0.08))
+    assert "Not significant" in weak and "detects 3.0 points at 80 % power" in weak
+    assert "t(23)" in weak and "Holm" in weak
+
+
+def test_the_generated_page_reads_its_verdicts_off_the_comparisons():
+    doc = json.loads((ROOT / "docs" / "results.json").read_text())
+    md = results_doc.markdown(doc)
+    for c in doc["comparisons"]["balanced_accuracy"]:
+        assert results_doc.sentence(c) in md
+    assert "does Net4 beat Net1-Net3?" in md and "## The phantom's ceiling" in md
+
+
+@pytest.mark.parametrize("name", ["ablation.png", "ablation-box.png"])
+def test_the_charts_are_drawn_from_the_file(tmp_path, name):
+    md, png = results_doc.render(ROOT / "docs" / "results.json", docs=tmp_path)
+    assert (tmp_path / "img" / name).stat().st_size > 5000 and md.read_text() == (ROOT / "docs" / "results.md").read_text()

@@ -107,3 +107,82 @@ def bar_chart(groups: list[str], series: dict[str, tuple[list[float], list[float
     if not cv2.imwrite(str(path), img):
         raise OSError(f"could not write {path}")
     return path
+
+
+def box_chart(groups: list[str], values: list[list[float]], path: str | Path, title: str = "",
+              ylabel: str = "balanced accuracy", y_range: tuple[float, float] = (0.0, 1.0),
+              references: list[float | None] | None = None, reference_label: str = "paper",
+              points_label: str = "one point per held-out subject", size=(960, 540)) -> Path:
+    """One box per group (quartiles, median, whiskers to the furthest value within 1.5 IQR)
+    over ``values[g]``, every value drawn as a point beside it; ``references`` (one value
+    or None per group) as a hollow bar beside the box (the paper's figure)."""
+    references = references or [None] * len(groups)
+    width, height = size
+    img = np.full((height, width, 3), 255, np.uint8)
+    left, right, top, bottom = 80, 30, 60, 90
+    x0, x1, y0, y1 = left, width - right, height - bottom, top
+    lo, hi = y_range
+
+    def ypix(v: float) -> int:
+        return int(round(y0 - (min(max(v, lo), hi) - lo) / (hi - lo) * (y0 - y1)))
+
+    for k in range(11):
+        v = lo + (hi - lo) * k / 10
+        y = ypix(v)
+        cv2.line(img, (x0, y), (x1, y), GRID, 1)
+        _text(img, f"{v:.2f}", (x0 - 8, y + 5), 0.45, anchor="right")
+    cv2.line(img, (x0, y0), (x1, y0), INK, 1)
+    cv2.line(img, (x0, y0), (x0, y1), INK, 1)
+    if title:
+        _text(img, title, (width // 2, 32), 0.6, thickness=2, anchor="center")
+    (tw, th), _ = cv2.getTextSize(ylabel, FONT, 0.5, 1)
+    label = np.full((th + 8, tw + 4, 3), 255, np.uint8)
+    cv2.putText(label, ylabel, (2, th + 2), FONT, 0.5, INK, 1, cv2.LINE_AA)
+    label = cv2.rotate(label, cv2.ROTATE_90_COUNTERCLOCKWISE)
+    ly = (y0 + y1) // 2 - label.shape[0] // 2
+    img[ly : ly + label.shape[0], 12 : 12 + label.shape[1]] = label
+    slot = (x1 - x0) / max(1, len(groups))
+    box_w = slot * 0.32
+    rng = np.random.default_rng(0)  # fixed jitter: the same file for the same values
+    colour = SERIES_COLOURS[0]
+    for g, group in enumerate(groups):
+        centre = x0 + slot * (g + 0.5)
+        _text(img, group, (centre, y0 + 22), 0.5, anchor="center")
+        v = np.array([x for x in values[g] if x is not None and np.isfinite(x)], dtype=np.float64)
+        bx = centre - slot * 0.08
+        if len(v):
+            q1, med, q3 = np.percentile(v, [25, 50, 75])
+            iqr = q3 - q1
+            w_lo, w_hi = v[v >= q1 - 1.5 * iqr].min(), v[v <= q3 + 1.5 * iqr].max()
+            left_x, right_x = int(bx - box_w / 2), int(bx + box_w / 2)
+            cv2.rectangle(img, (left_x, ypix(q3)), (right_x, ypix(q1)), (235, 206, 170), -1)
+            cv2.rectangle(img, (left_x, ypix(q3)), (right_x, ypix(q1)), colour, 2)
+            cv2.line(img, (left_x, ypix(med)), (right_x, ypix(med)), INK, 2)
+            for a, b in ((q3, w_hi), (q1, w_lo)):
+                cv2.line(img, (int(bx), ypix(a)), (int(bx), ypix(b)), INK, 1, cv2.LINE_AA)
+                cv2.line(img, (int(bx - box_w / 4), ypix(b)), (int(bx + box_w / 4), ypix(b)), INK, 1, cv2.LINE_AA)
+            for x in v:
+                px = int(bx - box_w / 2 - 10 + rng.uniform(-5, 5))
+                cv2.circle(img, (px, ypix(x)), 3, SERIES_COLOURS[1], -1, cv2.LINE_AA)
+            _text(img, f"median {med:.3f}", (bx, ypix(hi) + 14), 0.4, anchor="center")
+        ref = references[g] if g < len(references) else None
+        if ref is not None:
+            rx = int(centre + slot * 0.22)
+            cv2.rectangle(img, (rx - int(slot * 0.07), ypix(ref)), (rx + int(slot * 0.07), y0), INK, 2)
+            _text(img, f"{ref:.3f}", (rx, ypix(ref) - 6), 0.4, anchor="center")
+    lx, ly = x0 + 10, height - 40
+    cv2.rectangle(img, (lx, ly - 11), (lx + 18, ly + 3), (235, 206, 170), -1)
+    cv2.rectangle(img, (lx, ly - 11), (lx + 18, ly + 3), colour, 2)
+    w, _ = _text(img, "quartiles, median, 1.5 IQR whiskers", (lx + 24, ly + 1), 0.45)
+    lx += w + 40
+    cv2.circle(img, (lx + 6, ly - 4), 3, SERIES_COLOURS[1], -1, cv2.LINE_AA)
+    w, _ = _text(img, points_label, (lx + 16, ly + 1), 0.45)
+    lx += w + 40
+    if any(r is not None for r in references):
+        cv2.rectangle(img, (lx, ly - 11), (lx + 14, ly + 3), INK, 2)
+        _text(img, reference_label, (lx + 22, ly + 1), 0.45)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"could not write {path}")
+    return path
