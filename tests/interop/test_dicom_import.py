@@ -130,3 +130,64 @@ def test_missing_jpeg_decoder_names_the_package(tmp_path, monkeypatch):
     with pytest.raises(InteropError, match=r"JPEG Baseline.*pip install pillow"):
         run_to_end(import_dicom(examples.get_path("ybr_color"), tmp_path / "x.h5", subject="S1"))
     assert not (tmp_path / "x.h5").exists()
+
+
+def _h5_strings(path) -> list[str]:
+    """Every name, attribute and string dataset of an HDF5 file, as text."""
+    import h5py
+
+    found: list[str] = []
+
+    def text(value) -> None:
+        for item in np.atleast_1d(np.asarray(value, dtype=object)).ravel():
+            found.append(item.decode("utf-8", "replace") if isinstance(item, bytes) else str(item))
+
+    def visit(name, obj) -> None:
+        found.append(name)
+        for key, value in obj.attrs.items():
+            found.append(key)
+            text(value)
+        if isinstance(obj, h5py.Dataset) and obj.dtype.kind in "SUO":
+            text(obj[()])
+
+    with h5py.File(path, "r") as f:
+        for key, value in f.attrs.items():
+            found.append(key)
+            text(value)
+        f.visititems(visit)
+    return found
+
+
+def test_no_part_of_the_source_path_or_header_identifiers_reaches_the_recording(tmp_path, capsys):
+    """A PACS export named by the patient: nothing of its path or identifying header reaches the .h5."""
+    import hashlib
+
+    folder = tmp_path / "MRN-X123" / "1.2.826.0.1.3680043.8.498.777"
+    folder.mkdir(parents=True)
+    frames = np.random.default_rng(5).integers(0, 256, (3, 8, 10), dtype=np.uint8)
+    src = _cine(folder / "Doe^Jane_X123_19700101.dcm", "MONOCHROME2", frames, FrameTime=40)
+    ds = pydicom.dcmread(src)
+    ds.PatientName, ds.PatientID, ds.PatientBirthDate = "Doe^Jane", "X123", "19700101"
+    ds.StudyDate, ds.StudyTime, ds.AccessionNumber = "20240229", "101112", "ACC98765"
+    ds.InstitutionName, ds.ReferringPhysicianName = "Mercy General", "House^Gregory"
+    ds.StudyInstanceUID, ds.SeriesInstanceUID = generate_uid(), generate_uid()
+    ds.save_as(src, enforce_file_format=True)
+    out = tmp_path / "cine.h5"
+    assert main(["import", "dicom", src, str(out), "--subject", "S21"]) == 0
+    capsys.readouterr()
+    needles = {"Doe", "Jane", "X123", "19700101", "Doe^Jane_X123_19700101", "MRN-X123",
+               "1.2.826.0.1.3680043.8.498.777", ".dcm", str(tmp_path)}
+    for key in ("PatientName", "PatientID", "PatientBirthDate", "StudyDate", "AccessionNumber", "InstitutionName",
+                "ReferringPhysicianName", "StudyInstanceUID", "SeriesInstanceUID", "SOPInstanceUID"):
+        needles.add(str(ds.get(key)))
+        needles.update(p for p in re.split(r"[\^ ]", str(ds.get(key))) if len(p) >= 3)
+    needles.add(str(ds.file_meta.MediaStorageSOPInstanceUID))
+    strings = _h5_strings(out)
+    raw = out.read_bytes()
+    for needle in sorted(needles):
+        assert not any(needle in s for s in strings), needle
+        assert needle.encode() not in raw, needle
+    sha = hashlib.sha256((folder / "Doe^Jane_X123_19700101.dcm").read_bytes()).hexdigest()
+    with Recording.open(out) as rec:
+        assert sha in rec.stream("video").attrs["source"] and sha in rec.attrs["imported_from"]
+        assert any(e.kind == "import" and sha in e.detail for e in rec.events)

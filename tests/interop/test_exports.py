@@ -74,3 +74,13 @@ def test_old_export_form_still_writes_onnx_and_says_what_it_is(monkeypatch, tmp_
     assert seen["checkpoint"] == "run/best.pt" and seen["export_format"] == "onnx" and seen["opset"] == 17
     assert main(["export", "onnx", "run/best.pt", str(tmp_path / "m.onnx"), "--opset", "12"]) == 0
     assert seen["opset"] == 12 and "is now" not in capsys.readouterr().err
+
+
+def test_a_study_folder_that_is_not_there_is_an_error_and_nothing_is_written(labelled, tmp_path, capsys):
+    missing = tmp_path / "no_such_study"
+    for fmt, out in (("csv", tmp_path / "csv"), ("mcap", tmp_path / "scan.mcap")):
+        assert main(["export", fmt, str(labelled), str(out), "--study", str(missing)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "no_such_study: no such folder" in err, err
+        assert not out.exists()
+        assert not [p for p in tmp_path.iterdir() if p.name != "no_such_study" and p.name.startswith(".")]

@@ -30,6 +30,9 @@ def recording_labels(path, study=None) -> tuple[np.ndarray | None, list[str], np
     """(merged labels or None, annotator names, (n_frames, n_annotators) labels, -1 absent)."""
     from usdemo.annotate import LabelError, LabelStore, RecordingRef, StaleLabelsWarning, load_merged_labels
 
+    if study is not None and not Path(study).is_dir():
+        # A folder the user named that is not there would silently give no labels at all.
+        raise InteropError(f"--study {study}: no such folder: give the study folder that holds the labels")
     ref = RecordingRef.from_recording(path)
     store = LabelStore.for_recording(path, study)
     names, matrix = store.matrix(ref)

@@ -5,7 +5,10 @@ has one stream. Frame times come from Frame Time (ms per frame), Frame Time Vect
 since the previous frame) or Cine Rate (frames/s), in that order, or from ``fps``.
 
 Nothing that identifies the patient is copied: no names, IDs, birth dates, study
-dates, institution or UIDs. The subject is the pseudonym the caller gives. What is
+dates, institution or UIDs, and no part of the file's path (PACS exports are often named
+by the patient or by the SOP Instance UID). Provenance is the SHA-256 of the file's bytes,
+which tells a researcher holding the source which file it was and nobody else anything.
+The subject is the pseudonym the caller gives. What is
 kept describes the images only (modality, manufacturer and model, photometric
 interpretation, transfer syntax, the physical size of a pixel where the file states
 it), so a researcher can tell how the frames were made.
@@ -14,6 +17,7 @@ it), so a researcher can tell how the frames were made.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 from pathlib import Path
 
@@ -58,6 +62,15 @@ def _read(path: Path):
     except (InvalidDicomError, OSError, ValueError, EOFError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InteropError(f"{path}: not a DICOM file that can be read ({first})") from None
+
+
+def file_sha256(path: Path) -> str:
+    """The hex SHA-256 of a file's bytes: provenance that names nothing."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def frame_times_ns(ds, n: int, fps: float | None, path: Path) -> tuple[np.ndarray, str]:
@@ -147,14 +160,17 @@ def import_dicom(dcm, out, *, subject: str, operator: str = "", notes: str = "",
     burned = str(ds.get("BurnedInAnnotation", "") or "not stated").upper()
     attrs["burned_in_annotation"] = burned
     rate = 1e9 / float(np.median(np.diff(t_ns))) if n > 1 else 0.0
+    # Never the path: a PACS export's name is often the patient's name, ID or birth date.
+    sha = file_sha256(path)
     writer = RecordingWriter(
         out, subject=subject, operator=operator, notes=notes, frame_shape=(rows, cols), compression=compression,
-        streams={"video": {"source": f"dicom:{path.name}", "nominal_rate_hz": round(rate, 3), "attrs": attrs}},
-        extra_attrs={"imported_from": f"DICOM {attrs.get('Modality', '')} cine {path.name}".replace("  ", " "),
+        streams={"video": {"source": f"dicom sha256:{sha}", "nominal_rate_hz": round(rate, 3), "attrs": attrs}},
+        extra_attrs={"imported_from": f"DICOM {attrs.get('Modality', '')} cine, sha256 {sha}".replace("  ", " "),
                      "import_clock": f"t_ns from {timing}; t0_utc_ns is the import time (DICOM dates are not copied)"},
     )
     try:
-        writer.event(0, "import", f"imported from DICOM {path.name} by usdemo import dicom; no patient identifiers copied")
+        writer.event(0, "import", f"imported from a DICOM file (sha256 {sha}) by usdemo import dicom; "
+                                  "no patient identifiers and no part of its path copied")
         if burned != "NO":
             writer.event(0, "warning", f"Burned In Annotation: {burned}; the frames are copied as they are and may show "
                                        "text the scanner drew on them: check them before sharing")
