@@ -68,7 +68,9 @@ def test_plus_round_trip_gives_the_same_poses_and_times(recording, tmp_path, nam
         assert np.array_equal(status, fs.pose_valid)
         m = seq.transforms()
         want = Rotation.from_quat(fs.quat, scalar_first=True).as_matrix()
-        assert np.allclose(m[:, :3, :3], want, atol=1e-8) and np.all(m[:, :3, 3] == 0) and np.all(m[:, 3] == [0, 0, 0, 1])
+        ok = fs.pose_valid
+        assert np.allclose(m[ok, :3, :3], want[ok], atol=1e-8) and np.all(m[:, :3, 3] == 0) and np.all(m[:, 3] == [0, 0, 0, 1])
+        assert np.array_equal(m[~ok], np.broadcast_to(np.eye(4), m[~ok].shape))  # INVALID carries identity
         wrench = np.array([[float(v) for v in f["ProbeWrench"].split()] for f in seq.frame_fields])
         assert np.allclose(wrench[fs.force_valid], fs.wrench[fs.force_valid], rtol=1e-8)
         assert np.array_equal(seq.frames, rec.frames(range(rec.n_frames)))

@@ -75,6 +75,9 @@ def add_parsers(sub) -> None:
     s.add_argument("out", metavar="OUT.igs.mha", help="ends in .mha (MetaImage) or .nrrd (NRRD); never overwritten")
     s.add_argument("--gray", action="store_true", help="write 8-bit grayscale (BRIGHTNESS) instead of RGB")
     s.add_argument("--compress", action="store_true", help="compress the frames (zlib for .igs.mha, gzip encoding for .igs.nrrd), as PLUS does")
+    s.add_argument("--marker", choices=("right", "left"), default="right",
+                   help="where the probe's marked side is in the pictures: right (written as PLUS's MF, the default) "
+                   "or left (UF; PLUS and 3D Slicer flip such frames to MF when they read them)")
     s.set_defaults(handler="usdemo.commands.interop:export_plus")
 
     m = fmts.add_parser("mcap", help="MCAP with ROS 2 messages, for Foxglove and ROS 2",
@@ -171,7 +174,7 @@ def import_dicom(args) -> int:
 def export_plus(args) -> int:
     from usdemo.interop.plus_export import export_plus as job_of
 
-    return _run(job_of(args.recording, args.out, gray=args.gray, compress=args.compress), "export")
+    return _run(job_of(args.recording, args.out, gray=args.gray, compress=args.compress, marker=args.marker), "export")
 
 
 def export_mcap(args) -> int:

@@ -2,14 +2,18 @@
 EditSequenceFile) and 3D Slicer's Sequences module (SlicerIGSIO) open.
 
 The layout follows PlusLib/IGSIO's sequence writers: a 2D+t image (``DimSize = cols rows
-frames``), ``UltrasoundImageOrientation = MF`` (image x toward the probe's marked side,
-y away from the probe: usdemo's rows run from the skin down), and per-frame fields
-``Seq_FrameNNNN_<name>`` with the frame number zero-padded to four digits:
+frames``), ``UltrasoundImageOrientation`` (PLUS's two letters: the first says where the
+probe's marked side is, ``M`` toward +x, the right of the picture, ``U`` toward -x, the
+left; the second where the far side is, ``F`` toward +y, down; usdemo's rows run from the
+skin down, so ``F``), and per-frame fields ``Seq_FrameNNNN_<name>`` with the frame number
+zero-padded to four digits:
 
 - ``Timestamp``: the frame time in seconds on the recording clock;
 - ``ProbeToReferenceTransform``: 16 numbers, row-major 4x4, the IMU's rotation
   (probe -> IMU reference) with zero translation (an IMU measures no position), and
-  ``ProbeToReferenceTransformStatus`` OK or INVALID (no pose sample near the frame);
+  ``ProbeToReferenceTransformStatus``: OK where the frame lies between two pose samples
+  at most 0.1 s apart (the rule of ``Recording.frame_samples``), else INVALID with the
+  identity matrix, as PLUS writes a transform it does not have;
 - ``ProbeWrench`` (Fx Fy Fz N, Tx Ty Tz N*m, probe frame) and ``ProbeWrenchStatus``;
 - ``ImageStatus`` (MetaImage) / ``Status`` (NRRD), as the IGSIO writers name them.
 
@@ -33,6 +37,9 @@ from usdemo.interop.ros_messages import InteropError
 from usdemo.jobs import Job, Progress, should_stop
 
 FORMATS = {".mha": "mha", ".nrrd": "nrrd"}
+# PLUS's UltrasoundImageOrientation for a picture whose top row is at the probe: the
+# probe's marked side on the right of the picture (M, +x) or on its left (U, -x).
+ORIENTATIONS = {"right": "MF", "left": "UF"}
 
 
 @dataclasses.dataclass
@@ -55,10 +62,11 @@ def format_of(path) -> str:
     return FORMATS[suffix]
 
 
-def _matrix_text(quat_wxyz: np.ndarray) -> list[str]:
+def _matrix_text(quat_wxyz: np.ndarray, valid: np.ndarray) -> list[str]:
+    """Row-major 4x4 text per frame; the identity where the pose is not valid (PLUS's INVALID)."""
     m = np.zeros((len(quat_wxyz), 4, 4))
     m[:, 3, 3] = 1.0
-    ok = np.isfinite(quat_wxyz).all(axis=1)
+    ok = np.isfinite(quat_wxyz).all(axis=1) & np.asarray(valid, bool)
     m[~ok, :3, :3] = np.eye(3)
     if ok.any():
         m[ok, :3, :3] = Rotation.from_quat(quat_wxyz[ok], scalar_first=True).as_matrix()
@@ -68,7 +76,7 @@ def _matrix_text(quat_wxyz: np.ndarray) -> list[str]:
 def _frame_fields(rec, gray: bool) -> tuple[list[list[tuple[str, str]]], dict[str, str]]:
     t_ns, quat, wrench, pose_ok, force_ok = frame_pose_force(rec)
     has_pose, has_force = "imu" in rec.streams, "ft" in rec.streams
-    matrices = _matrix_text(quat) if has_pose else None
+    matrices = _matrix_text(quat, pose_ok) if has_pose else None
     rows = []
     for i in range(len(t_ns)):
         fields = [("FrameNumber", str(i)), ("Timestamp", f"{t_ns[i] * 1e-9:.9f}")]
@@ -101,7 +109,7 @@ def _luma(frames: np.ndarray) -> np.ndarray:
 
 
 def _header(fmt: str, n: int, h: int, w: int, channels: int, extra: dict, fields, compress: bool,
-            compressed_size: int = 0) -> bytes:
+            compressed_size: int = 0, orientation: str = "MF") -> bytes:
     sx, sy = extra.pop("_spacing").split()
     kind = "RGB_COLOR" if channels == 3 else "BRIGHTNESS"
     lines = []
@@ -111,8 +119,9 @@ def _header(fmt: str, n: int, h: int, w: int, channels: int, extra: dict, fields
                   f"CompressedData = {'True' if compress else 'False'}",
                   *([f"CompressedDataSize = {compressed_size}"] if compress else []),
                   f"DimSize = {w} {h} {n}", f"ElementNumberOfChannels = {channels}", f"ElementSpacing = {sx} {sy} 1",
-                  "ElementType = MET_UCHAR", "Offset = 0 0 0", "TransformMatrix = 1 0 0 0 1 0 0 0 1",
-                  "UltrasoundImageOrientation = MF", f"UltrasoundImageType = {kind}"]
+                  "ElementType = MET_UCHAR", "Kinds = domain domain list", "Offset = 0 0 0",
+                  "TransformMatrix = 1 0 0 0 1 0 0 0 1",
+                  f"UltrasoundImageOrientation = {orientation}", f"UltrasoundImageType = {kind}"]
         lines += [f"{k} = {v}" for k, v in extra.items()]
         for i, row in enumerate(fields):
             lines += [f"Seq_Frame{i:04d}_{k} = {v}" for k, v in row] + [f"Seq_Frame{i:04d}_ImageStatus = OK"]
@@ -125,18 +134,26 @@ def _header(fmt: str, n: int, h: int, w: int, channels: int, extra: dict, fields
               f"space directions: {'none ' if vector else ''}({sx},0) (0,{sy}) none",
               f"kinds: {'vector ' if vector else ''}domain domain list", "endian: little",
               f"encoding: {'gzip' if compress else 'raw'}", "space origin: (0,0)",
-              "ultrasound image orientation:=MF", f"ultrasound image type:={kind}"]
+              f"ultrasound image orientation:={orientation}", f"ultrasound image type:={kind}"]
     lines += [f"{k}:={v}" for k, v in extra.items()]
     for i, row in enumerate(fields):
         lines += [f"Seq_Frame{i:04d}_{k}:={v}" for k, v in row] + [f"Seq_Frame{i:04d}_Status:=OK"]
     return ("\n".join(lines) + "\n\n").encode("utf-8")
 
 
-def export_plus(recording, out, *, gray: bool = False, compress: bool = False, stop=None) -> Job[Path]:
-    """Job: write recording ``recording`` as the PLUS sequence file ``out`` (.igs.mha or .igs.nrrd)."""
+def export_plus(recording, out, *, gray: bool = False, compress: bool = False, marker: str = "right",
+                stop=None) -> Job[Path]:
+    """Job: write recording ``recording`` as the PLUS sequence file ``out`` (.igs.mha or .igs.nrrd).
+
+    ``marker``: where the probe's marked side is in the pictures, "right" (written as
+    PLUS's MF) or "left" (UF, which PLUS and SlicerIGSIO flip to MF when they read it).
+    """
     from usdemo.recording import Recording
 
     fmt = format_of(out)
+    if marker not in ORIENTATIONS:
+        raise InteropError(f"--marker {marker!r}: say where the probe's marked side is in the picture, right or left")
+    orientation = ORIENTATIONS[marker]
     with Recording.open(recording) as rec:
         n = rec.n_frames
         if n == 0:
@@ -160,14 +177,16 @@ def export_plus(recording, out, *, gray: bool = False, compress: bool = False, s
                                     raise _Stopped()
                             body.write(packer.flush())
                         with open(tmp, "wb") as raw, open(side, "rb") as body:
-                            raw.write(_header(fmt, n, h, w, channels, extra, fields, True, side.stat().st_size))
+                            raw.write(_header(fmt, n, h, w, channels, extra, fields, True, side.stat().st_size, orientation))
                             shutil.copyfileobj(body, raw, 16 << 20)
                     finally:
                         side.unlink(missing_ok=True)
                 else:
                     with open(tmp, "wb") as raw:
-                        raw.write(_header(fmt, n, h, w, channels, extra, fields, compress))
-                        body = gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=1) if compress else raw
+                        raw.write(_header(fmt, n, h, w, channels, extra, fields, compress, orientation=orientation))
+                        # filename="": the gzip member would otherwise name the temporary .part file.
+                        body = (gzip.GzipFile(filename="", fileobj=raw, mode="wb", compresslevel=1, mtime=0)
+                                if compress else raw)
                         for start, block in frame_blocks(rec, n):
                             body.write(_pixels(block, gray))
                             yield Progress("step", stage="frames", step=start + len(block), steps=n)
@@ -178,7 +197,7 @@ def export_plus(recording, out, *, gray: bool = False, compress: bool = False, s
         except _Stopped:
             yield Progress("stopped", message=f"export stopped; {out} was not written")
             return None
-    message = f"wrote {out}: {n} frames {w}x{h} {'gray' if gray else 'RGB'}, PLUS sequence ({fmt})"
+    message = f"wrote {out}: {n} frames {w}x{h} {'gray' if gray else 'RGB'}, PLUS sequence ({fmt}, {orientation})"
     yield Progress("done", message=message, result=Path(out))
     return Path(out)
 
