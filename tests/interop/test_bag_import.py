@@ -191,3 +191,23 @@ def test_a_stopped_import_leaves_nothing(ros1_bag, tmp_path):
         stop.set("user pressed stop")
     assert records[-1].kind == "stopped" and "was not written" in records[-1].message
     assert not out.exists() and not [p for p in tmp_path.iterdir()]
+
+
+def test_no_time_is_before_zero_when_an_imu_sample_is_stamped_before_anything_arrived(tmp_path):
+    ms = 1_000_000
+    msgs = [("/img", IMG, BASE_NS + i * 33 * ms + RECV_DELAY, image_msg(T2, False, BASE_NS + i * 33 * ms, i, _rgb(i), "rgb8"))
+            for i in range(4)]
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    # Stamped 3 ms before the first frame's stamp and 5 ms before anything was received.
+    msgs += [("/imu", IMU, BASE_NS + k * 10 * ms + 1 * ms, imu_msg(T2, False, BASE_NS + k * 10 * ms - 3 * ms, k, q))
+             for k in range(12)]
+    bag = write_bag(tmp_path / "early", False, sorted(msgs, key=lambda m: m[2]))
+    out = tmp_path / "scan.h5"
+    run_to_end(import_bag(bag, out, video_topic="/img", imu_topic="/imu", subject="S06"))
+    with Recording.open(out) as rec:
+        assert rec.t0_utc_ns == BASE_NS - 3 * ms  # the earliest time used
+        for name in ("video", "imu"):
+            stream = rec.stream(name)
+            assert stream.t_ns.min() >= 0 and stream.recv_ns.min() >= 0, name
+        assert rec.stream("imu").t_ns[0] == 0 and rec.stream("video").t_ns[0] == 3 * ms
+        assert min(e.t_ns for e in rec.events) >= 0

@@ -4,8 +4,9 @@ into a usdemo recording, through ``rosbags`` (no ROS installation needed).
 Times: each message's ``header.stamp`` (the sender's acquisition time). Where a stamp is
 zero, missing (``geometry_msgs/Wrench``) or earlier than the stream's previous stamp, the
 bag's receive (log) time is used instead and the file says so in an event. The receive
-time of every sample is kept as ``recv_ns``. The recording clock starts at the earliest
-time of the imported topics (``t0_utc_ns``, ROS time being Unix time).
+time of every sample is kept as ``recv_ns``. The recording clock starts (``t0_utc_ns``,
+ROS time being Unix time) at the earliest time the import uses or receives, so neither
+``t_ns`` nor ``recv_ns`` is ever negative.
 
 Counters per stream: ``received`` messages, ``reordered`` (stamps that went backwards),
 ``dropped`` (ROS 1 ``header.seq`` jumps), ``gaps`` (intervals over 1.5 median periods),
@@ -183,6 +184,8 @@ def import_bag(bag, out, *, video_topic: str, imu_topic: str | None = None, ft_t
         yield Progress("prepare", stage="scan", message=f"reading the times in {bag}")
         counts = {s: 0 for s in conns}
         first, last = {s: None for s in conns}, {s: 0 for s in conns}
+        # The times the import will use (the same rule as below), so that t = 0 is the earliest of them.
+        scan = {s: _StreamTimes() for s in conns}
         first_video = None
         max16 = 0
         for conn, t, raw in reader.messages(connections=[c for cs in conns.values() for c in cs]):
@@ -190,8 +193,9 @@ def import_bag(bag, out, *, video_topic: str, imu_topic: str | None = None, ft_t
             counts[s] += 1
             first[s] = t if first[s] is None else min(first[s], t)
             last[s] = max(last[s], t)
+            msg = reader.deserialize(raw, conn.msgtype)
+            scan[s].take(rm.header_stamp_ns(msg), t, None)
             if s == "video" and (first_video is None or getattr(first_video, "encoding", "").lower() in rm._SIXTEEN):
-                msg = reader.deserialize(raw, conn.msgtype)
                 if first_video is None:
                     first_video = msg
                 if getattr(msg, "encoding", "").lower() in rm._SIXTEEN:
@@ -203,8 +207,10 @@ def import_bag(bag, out, *, video_topic: str, imu_topic: str | None = None, ft_t
             raise InteropError(f"{bag}: topic {video_topic!r} has no messages: there is nothing to import")
         scale16 = 255.0 / max16 if max16 > 0 else 1.0
         frame0 = _decode_frame(first_video, video_topic, scale16)
-        stamps = [rm.header_stamp_ns(first_video)]
-        t0 = min([v for v in first.values() if v is not None] + [v for v in stamps if v])
+        # t = 0 at the earliest time used (a stamp, or a receive time where the stamp is not
+        # used) or received: an IMU stamped before the first message arrived is not before zero.
+        t0 = min(min(st.t) for st in scan.values() if st.t)
+        t0 = min([t0] + [v for v in first.values() if v is not None])
         ros1 = not reader.is2
         specs = {}
         for s in conns:
