@@ -180,13 +180,13 @@ def ablate(args) -> int:
 
 
 def export(args) -> int:
-    from usdemo.model.export import export_onnx
+    from usdemo.interop.onnx_export import export_model
 
-    result = export_onnx(args.checkpoint, args.out, opset=args.opset, check=not args.no_check)
+    result = export_model(args.checkpoint, args.out, opset=args.opset, check=not args.no_check)
     check = "not checked (onnxruntime not installed)" if result["max_abs_diff"] is None else \
         f"onnxruntime matches PyTorch to {result['max_abs_diff']:.2e}"
     if args.no_check:
         check = "not checked"
     print(f"wrote {result['path']}: {result['variant']}, input {result['image_size']}x{result['image_size']}, "
-          f"opset {result['opset']}; {check}")
+          f"opset {result['opset']}, metadata usdemo.* (input size, resize, normalisation); {check}")
     return 0
