@@ -1,6 +1,7 @@
 """DICOM cines into video-only recordings: pydicom's shipped example and cines made here."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pydicom
@@ -32,7 +33,7 @@ def test_pydicom_example_cine_imports_as_rgb_without_identifiers(tmp_path, capsy
     out = tmp_path / "cine.h5"
     assert main(["import", "dicom", str(src), str(out), "--subject", "S11"]) == 0
     captured = capsys.readouterr()
-    assert "no patient name, ID, date or institution is copied" in captured.err
+    assert "no patient name, ID, date or institution is copied" in captured.out and not captured.err
     assert "30 frames 320x240" in captured.out and "Burned In Annotation is NOT STATED" in captured.out
     with Recording.open(out) as rec:
         assert rec.streams == ["video"] and rec.subject == "S11" and rec.n_frames == 30
@@ -191,3 +192,24 @@ def test_no_part_of_the_source_path_or_header_identifiers_reaches_the_recording(
     with Recording.open(out) as rec:
         assert sha in rec.stream("video").attrs["source"] and sha in rec.attrs["imported_from"]
         assert any(e.kind == "import" and sha in e.detail for e in rec.events)
+
+
+def test_every_import_error_is_one_line_without_pydicoms_advice(tmp_path, capsys):
+    rgb = np.zeros((2, 4, 4, 3), np.uint8)
+    good = _cine(tmp_path / "rgb.dcm", "RGB", rgb, CineRate=10)
+    garbage = tmp_path / "garbage.dcm"
+    garbage.write_bytes(b"not a dicom file at all" * 20)
+    short = tmp_path / "short.dcm"
+    ds = pydicom.dcmread(good)
+    ds.NumberOfFrames = 3  # says three, holds two
+    ds.save_as(short, enforce_file_format=True)
+    cases = [([str(garbage), str(tmp_path / "a.h5"), "--subject", "S1"], "not a DICOM file"),
+             ([good, str(tmp_path / "b.h5"), "--subject", ""], "a subject pseudonym is required"),
+             ([good, str(tmp_path / "c.h5"), "--subject", "  "], "a subject pseudonym is required"),
+             ([str(short), str(tmp_path / "d.h5"), "--subject", "S1"], "short.dcm: ")]
+    for argv, want in cases:
+        assert main(["import", "dicom", *argv]) == 2, argv
+        captured = capsys.readouterr()
+        assert captured.err.count("\n") == 1 and want in captured.err, captured.err
+        assert "force" not in captured.err.lower() and "stored as" not in captured.err
+        assert not Path(argv[1]).exists()

@@ -165,8 +165,7 @@ def import_dicom(args) -> int:
     from usdemo.interop.dicom_import import import_dicom as job_of
 
     _require("pydicom")
-    print(f"usdemo: the subject is stored as {args.subject!r}; no patient name, ID, date or institution "
-          "is copied from the DICOM header", file=sys.stderr)
+    # What is and is not copied is said once, in the closing line: an error stays one line.
     return _run(job_of(args.dicom, args.out, subject=args.subject, operator=args.operator, notes=args.notes,
                        fps=args.fps, compression=args.compression), "import")
 

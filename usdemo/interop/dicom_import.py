@@ -59,9 +59,21 @@ def _read(path: Path):
         raise InteropError(f"{path}: no such file: check the path")
     try:
         return pydicom.dcmread(path)
-    except (InvalidDicomError, OSError, ValueError, EOFError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InteropError(f"{path}: not a DICOM file that can be read ({first})") from None
+    except InvalidDicomError:
+        # pydicom's own text ends in "Use force=True": advice for programmers, and forcing
+        # a file without a DICOM header would only fail later with a worse message.
+        raise InteropError(f"{path}: not a DICOM file (no 'DICM' preamble or file meta header): "
+                           "export the cine from the scanner or PACS as DICOM") from None
+    except (OSError, ValueError, EOFError, AttributeError, KeyError) as exc:
+        raise InteropError(f"{path}: not a DICOM file that can be read ({_first_line(exc)})") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    """An exception's text as one line, without pydicom's advice to force reading."""
+    import re
+
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return re.sub(r"\s*\(?[Uu]se force=True.*$", "", text) or type(exc).__name__
 
 
 def file_sha256(path: Path) -> str:
@@ -176,9 +188,15 @@ def import_dicom(dcm, out, *, subject: str, operator: str = "", notes: str = "",
                                        "text the scanner drew on them: check them before sharing")
         bits = int(ds.get("BitsStored", 8) or 8)
         yield Progress("prepare", stage="decode", message=f"{n} frames, {photometric}, {attrs['transfer_syntax']}")
-        for i, frame in enumerate(iter_pixels(ds, as_rgb=True)):
-            if i >= n:
-                break
+        frames = iter_pixels(ds, as_rgb=True)
+        for i in range(n):
+            try:
+                frame = next(frames)
+            except StopIteration:
+                raise InteropError(f"{path}: holds {i} frames where its Number of Frames says {n}: the file is damaged") from None
+            except (ValueError, RuntimeError, NotImplementedError, AttributeError, KeyError) as exc:
+                raise InteropError(f"{path}: frame {i} of {n} cannot be decoded ({_first_line(exc)}): "
+                                   "the file is damaged or its header does not match its pixel data") from None
             writer.append("video", _to_rgb(np.asarray(frame), photometric, bits), int(t_ns[i]))
             if (i + 1) % 10 == 0 or i + 1 == n:
                 yield Progress("step", stage="import", step=i + 1, steps=n)
@@ -191,8 +209,8 @@ def import_dicom(dcm, out, *, subject: str, operator: str = "", notes: str = "",
     except BaseException:
         _discard(writer, out)
         raise
-    message = (f"wrote {out}: {n} frames {cols}x{rows} ({timing}), subject {subject.strip()}; "
-               "no patient identifiers were copied from the DICOM header")
+    message = (f"wrote {out}: {n} frames {cols}x{rows} ({timing}), subject stored as {subject.strip()!r}; "
+               "no patient name, ID, date or institution is copied from the DICOM header, nor any part of its path")
     if burned != "NO":
         message += (f"; Burned In Annotation is {burned}: text drawn on the frames is kept as it is, "
                     "check the frames before sharing them")
