@@ -109,3 +109,30 @@ def test_a_stopped_export_leaves_nothing(recording, tmp_path):
     records = list(export_mcap(recording, tmp_path / "scan.mcap", stop=lambda: True))
     assert records[-1].kind == "stopped"
     assert not list(tmp_path.iterdir())
+
+
+def test_mcap_registers_only_used_schemas_and_publishes_the_orientation_on_tf(recording, video_only, tmp_path):
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for source, images in ((recording, "png"), (video_only, "raw")):
+        out = tmp_path / f"{source.stem}.mcap"
+        run_to_end(export_mcap(source, out, images=images))
+        with open(out, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            used = {c.schema_id for c in summary.channels.values()}
+            assert set(summary.schemas) == used, {s.name for s in summary.schemas.values()}
+            tf = [(m, schema.name) for schema, channel, m in reader.iter_messages(topics=["/tf"])]
+        if source == video_only:
+            assert not tf and {s.name for s in summary.schemas.values()} == {"sensor_msgs/msg/Image", "std_msgs/msg/String"}
+            continue
+        assert tf and tf[0][1] == "tf2_msgs/msg/TFMessage"
+        with Recording.open(recording) as rec:
+            imu = rec.stream("imu")
+            assert len(tf) == len(imu.t_ns)
+            first = store.deserialize_cdr(tf[0][0].data, "tf2_msgs/msg/TFMessage").transforms[0]
+            q = first.transform.rotation
+            assert first.header.frame_id == "world" and first.child_frame_id == "probe"
+            assert np.allclose([q.w, q.x, q.y, q.z], imu.values()[0]) and tf[0][0].log_time == rec.t0_utc_ns + imu.t_ns[0]

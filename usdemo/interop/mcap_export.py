@@ -7,13 +7,16 @@ time on the recording clock in UTC, ``t0_utc_ns + t_ns``):
   default; or jpeg), or ``/usdemo/image`` ``sensor_msgs/msg/Image`` rgb8 (``images="raw"``);
 - ``/usdemo/imu`` ``sensor_msgs/msg/Imu``: the orientation only (angular velocity and
   acceleration covariances [0] = -1, ROS's "not provided");
+- ``/tf`` ``tf2_msgs/msg/TFMessage``: the same orientation as the transform ``world`` ->
+  ``probe`` (zero translation), so Foxglove's 3D panel and RViz show the probe turning;
 - ``/usdemo/wrench`` ``geometry_msgs/msg/WrenchStamped`` (N, N*m, frame ``probe``);
 - ``/usdemo/labels`` ``std_msgs/msg/String``: per frame, JSON ``{"frame", "merged",
   "annotators": {name: label}}`` where the recording has labels;
 - ``/usdemo/events`` ``std_msgs/msg/String``: the recording's events as ``kind: detail``.
 
 Message definitions come from rosbags' ROS 2 Humble typestore; ``mcap-ros2-support``
-encodes them as CDR. A metadata record ``usdemo`` names the session and subject.
+encodes them as CDR; only the schemas of topics the file has are registered. A metadata
+record ``usdemo`` names the session and subject.
 """
 
 from __future__ import annotations
@@ -31,10 +34,11 @@ from usdemo.interop.ros_messages import InteropError
 from usdemo.jobs import Job, Progress, should_stop
 
 IMAGE_MODES = ("png", "jpeg", "raw")
-TOPICS = {"image": "/usdemo/image", "imu": "/usdemo/imu", "ft": "/usdemo/wrench", "labels": "/usdemo/labels",
+TOPICS = {"image": "/usdemo/image", "imu": "/usdemo/imu", "tf": "/tf", "ft": "/usdemo/wrench", "labels": "/usdemo/labels",
           "events": "/usdemo/events"}
 _TYPES = {"raw": "sensor_msgs/msg/Image", "compressed": "sensor_msgs/msg/CompressedImage", "imu": "sensor_msgs/msg/Imu",
-          "ft": "geometry_msgs/msg/WrenchStamped", "text": "std_msgs/msg/String"}
+          "tf": "tf2_msgs/msg/TFMessage", "ft": "geometry_msgs/msg/WrenchStamped", "text": "std_msgs/msg/String"}
+TF_PARENT, TF_CHILD = "world", "probe"  # the IMU's reference frame, and the probe it turns with
 
 
 def _stamp(ns: int, frame_id: str) -> dict:
@@ -61,6 +65,12 @@ def _imu_message(q: np.ndarray, ns: int) -> dict:
             "orientation_covariance": [0.0] * 9, "angular_velocity": {"x": 0.0, "y": 0.0, "z": 0.0},
             "angular_velocity_covariance": none, "linear_acceleration": {"x": 0.0, "y": 0.0, "z": 0.0},
             "linear_acceleration_covariance": none}
+
+
+def _tf_message(q: np.ndarray, ns: int) -> dict:
+    rotation = {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
+    return {"transforms": [{"header": _stamp(ns, TF_PARENT), "child_frame_id": TF_CHILD,
+                            "transform": {"translation": {"x": 0.0, "y": 0.0, "z": 0.0}, "rotation": rotation}}]}
 
 
 def _wrench_message(w: np.ndarray, ns: int) -> dict:
@@ -111,9 +121,13 @@ def export_mcap(recording, out, *, images: str = "png", jpeg_quality: int = 90, 
         try:
             with new_file(out) as tmp, open(tmp, "wb") as fh:
                 writer = Writer(fh)
-                schemas = {}
-                for key, msgtype in _TYPES.items():
-                    schemas[key] = writer.register_msgdef(msgtype, typestore.generate_msgdef(msgtype, ros_version=2)[0])
+                used = ["raw" if images == "raw" else "compressed"]
+                used += ["imu", "tf"] if counts[1] else []
+                used += ["ft"] if counts[2] else []
+                used += ["text"] if counts[3] or counts[4] else []
+                # Only what the file uses: a reader lists every registered schema as if it had data.
+                schemas = {key: writer.register_msgdef(_TYPES[key], typestore.generate_msgdef(_TYPES[key], ros_version=2)[0])
+                           for key in used}
                 writer.add_metadata("usdemo", {
                     "session_id": str(rec.session_id), "subject": str(rec.subject), "t0_utc_ns": str(t0),
                     "recording": Path(recording).name, "software": f"usdemo {usdemo.__version__}"})
@@ -130,6 +144,7 @@ def export_mcap(recording, out, *, images: str = "png", jpeg_quality: int = 90, 
                         writer.write_message(image_topic, image_schema, _image_message(block[i - block_start], ns, images, jpeg_quality), ns, ns)
                     elif k == 1:
                         writer.write_message(TOPICS["imu"], schemas["imu"], _imu_message(pose[i], ns), ns, ns)
+                        writer.write_message(TOPICS["tf"], schemas["tf"], _tf_message(pose[i], ns), ns, ns)
                     elif k == 2:
                         writer.write_message(TOPICS["ft"], schemas["ft"], _wrench_message(force[i], ns), ns, ns)
                     elif k == 3:
