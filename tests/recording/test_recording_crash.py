@@ -128,3 +128,20 @@ def test_recover_refuses_what_it_cannot_help(tmp_path, full_file):
         recover(junk)
     with pytest.raises(RecordingError, match="no such file"):
         recover(tmp_path / "nope.h5")
+
+
+def test_a_writer_behind_flushes_by_the_samples_age_not_by_when_it_got_them(tmp_path):
+    """Samples that waited 0.3 s in a queue are due at once: a crash loses at most the flush interval of acquisition."""
+    from usdemo.recording import RecordingWriter
+
+    kept = {}
+    for by_sample in (False, True):
+        t0 = time.monotonic_ns() - 1_000_000_000  # the recording began a second ago
+        w = RecordingWriter(tmp_path / f"aged-{by_sample}.h5", subject="S1", frame_shape=None,
+                            streams={"imu": {"nominal_rate_hz": 100.0}}, swmr=True, flush_interval_s=0.25,
+                            t0_monotonic_ns=t0, age_from_sample_time=by_sample)
+        acquired = time.monotonic_ns() - t0 - 300_000_000  # acquired 0.3 s ago, handed over only now
+        w.append("imu", np.tile([1.0, 0, 0, 0], (3, 1)).astype(np.float32), acquired + np.arange(3) * 10_000_000)
+        kept[by_sample] = w.written["imu"]
+        w.close()
+    assert kept == {False: 0, True: 3}

@@ -1,9 +1,10 @@
 """The recorder: one writer over a running acquisition, HDF5 format v1.
 
 Crash safety comes from the format's SWMR mode: every dataset exists before the first
-sample, and the writer flushes every ``flush_interval_s`` (0.25 s), so a recording killed
-at any moment keeps everything acquired more than ``flush_interval_s`` + one write cycle
-before the kill (well under the 1 s promised in docs/acquisition.md).
+sample, and the writer flushes once the oldest unwritten sample was *acquired*
+``flush_interval_s`` (0.25 s) ago, however long it waited in a queue, so a recording
+killed at any moment keeps what was acquired more than ``flush_interval_s`` + one write
+cycle + the flush itself before the kill (measured under load in docs/acquisition.md).
 
 The recorder never blocks a device: when the writer falls behind, a stream's queue fills
 and further samples of that stream are dropped *and counted* (``queue_drops``), never
@@ -191,6 +192,7 @@ class Recorder:
                 truth_streams=[n for n in acq.truth if n in streams],  # a mixed rig: truth for the twins' streams only
                 swmr=True, flush_interval_s=self.flush_interval_s, t0_monotonic_ns=self._t0_ns,
                 t0_utc_ns=time.time_ns(), extra_attrs=attrs, compress_threads=self.compress_threads,
+                age_from_sample_time=True,  # flush by the samples' age: what a crash loses is bounded in time
             )  # fmt: skip
         except BaseException:
             acq.roi.release()

@@ -5,6 +5,8 @@ objects later). Samples are buffered in memory and written in batches by
 :meth:`RecordingWriter.flush`, which runs on its own whenever the oldest unwritten
 sample is ``flush_interval_s`` old or the buffers pass ``max_buffer_bytes``; a writer
 loop that may go quiet calls :meth:`maybe_flush` to keep that promise. With
+``age_from_sample_time`` (the live recorder) the age runs from the sample's acquisition,
+not from its append, so a writer that is behind still flushes on time. With
 ``swmr=True`` a SIGKILL at any moment leaves a file that keeps everything flushed
 before it (docs/recording-format.md, "Crash behaviour").
 
@@ -100,6 +102,7 @@ class RecordingWriter:
         max_buffer_bytes: int = 64 << 20,
         min_free_bytes: int = 256 << 20,
         compress_threads: int | None = None,
+        age_from_sample_time: bool = False,
     ):
         self.path = Path(path)
         _publish.check_new_path(self.path)
@@ -135,6 +138,11 @@ class RecordingWriter:
             self.frame_truth = {}
         self.swmr = bool(swmr)
         self.flush_interval_s = float(flush_interval_s)
+        # A live recorder's t_ns is time.monotonic_ns() - t0_monotonic_ns at acquisition: with
+        # this set, a sample's age runs from then, so a writer that falls behind (samples
+        # waiting in the recorder's queues) flushes sooner instead of adding the wait to
+        # what a crash loses. Imports' times are not on this clock: they keep the default.
+        self.age_from_sample_time = bool(age_from_sample_time)
         self.max_buffer_bytes = int(max_buffer_bytes)
         self.min_free_bytes = int(min_free_bytes)
         self.subject = subject.strip()
@@ -397,6 +405,9 @@ class RecordingWriter:
             self._queue(f"sim/{stream}/true_t_ns", self._column(stream, "true_t_ns", true_t_ns, k, np.int64))
         self.appended[stream] += k
         self._last_t_ns = max(self._last_t_ns, int(columns["t_ns"].max()))
+        if self.age_from_sample_time:
+            acquired = (self.t0_monotonic_ns + int(columns["t_ns"].min())) * 1e-9
+            self._oldest_pending = acquired if self._oldest_pending is None else min(self._oldest_pending, acquired)
         self.maybe_flush()
 
     @staticmethod
