@@ -4,7 +4,10 @@
 - every module inside usdemo.gui imports Qt or pyqtgraph itself (Qt-free code belongs in core);
 - usdemo.acquire imports nothing from usdemo.sim, not even lazily inside a function
   (rigs are built above both, in usdemo/rig.py);
-- no module is longer than 600 lines.
+- no module is longer than 600 lines;
+- no two modules import each other, directly or round a longer circle (a lower floor
+  never needs a higher one), at the top or inside a function;
+- every ``pytest.raises`` in the tests says which error it expects (``match=``).
 """
 
 import ast
@@ -20,6 +23,10 @@ import usdemo
 QT_MODULES = ("PySide6", "pyqtgraph", "shiboken6")
 PACKAGE = Path(usdemo.__file__).parent
 MAX_LINES = 600
+TESTS = Path(__file__).resolve().parent
+# Circles still allowed. usdemo.model.train and .evaluate are being reworked on main
+# (issue 23 left them to that work); take this entry out when that untie lands.
+ALLOWED_CIRCLES = [{"usdemo.model.evaluate", "usdemo.model.train"}]
 
 
 def _core_modules():
@@ -102,3 +109,116 @@ def test_no_module_is_over_600_lines():
     long = {p.relative_to(PACKAGE).as_posix(): n for p in _files()
             if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
     assert long == {}, f"split these along their seams: {long}"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return getattr(test, "id", getattr(test, "attr", None)) == "TYPE_CHECKING"
+
+
+def _module_imports(path: Path, modules: set[str]) -> set[str]:
+    """The usdemo modules ``path`` imports when it runs (not under ``if TYPE_CHECKING``).
+
+    ``from usdemo.x import y`` is an import of usdemo.x.y where y is a module, else of usdemo.x.
+    """
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and _is_type_checking(child.test):
+                for other in child.orelse:
+                    visit_one(other)
+                continue
+            visit_one(child)
+
+    def visit_one(node: ast.AST) -> None:
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = package.rsplit(".", node.level - 1)[0] if node.level else ""
+            module = ".".join(x for x in (base, node.module) if x)
+            found.update(f"{module}.{a.name}" if f"{module}.{a.name}" in modules else module for a in node.names)
+        visit(node)
+
+    visit(ast.parse(path.read_text(encoding="utf-8")))
+    out = set()
+    for target in found:
+        while target and target not in modules:
+            target = target.rpartition(".")[0]
+        if target and target != name:
+            out.add(target)
+    return out
+
+
+def _circles(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan, iteratively)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = set()
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.add(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    out.append(component)
+    return out
+
+
+def test_no_import_circles():
+    modules = {_module_name(p) for p in _files()}
+    graph = {_module_name(p): _module_imports(p, modules) for p in _files()}
+    circles = [sorted(c) for c in _circles(graph) if c not in ALLOWED_CIRCLES]
+    assert circles == [], f"modules that need each other (move what both need below them): {circles}"
+
+
+def test_the_circle_check_finds_a_circle_and_skips_type_checking_imports(tmp_path):
+    assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [{"a", "b", "c"}]
+    assert _circles({"a": {"b"}, "b": set()}) == []
+    source = PACKAGE / "recording" / "summary.py"  # imports the reader only for type checking
+    assert "usdemo.recording.reader" not in _module_imports(source, {_module_name(p) for p in _files()})
+
+
+def test_every_pytest_raises_names_the_error_it_expects():
+    """A bare ``pytest.raises(ValueError)`` passes on any ValueError, the wrong one included."""
+    bare = []
+    for path in sorted(TESTS.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "raises"
+                    and getattr(node.func.value, "id", None) == "pytest"
+                    and not any(k.arg == "match" for k in node.keywords)):
+                bare.append(f"{path.relative_to(TESTS).as_posix()}:{node.lineno}")
+    assert bare == [], f"give these pytest.raises a match=: {bare}"

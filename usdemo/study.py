@@ -22,8 +22,8 @@ import re
 from pathlib import Path
 
 from usdemo.errors import ConfigError
+from usdemo.study_paths import STUDY_FILE, default_study_root  # noqa: F401  (default_study_root: part of this API)
 
-STUDY_FILE = "study.json"
 STUDY_FORMAT = "usdemo.study"
 MAX_RECENT = 10
 
@@ -159,12 +159,3 @@ def remember_study(root: Path) -> None:
         os.replace(tmp, path)
     except OSError:
         pass  # a read-only home must not stop anybody from working
-
-
-def default_study_root(recording: str | os.PathLike) -> Path:
-    """Where a recording's labels and runs live when no study is named: the study that
-    holds it (``<study>/recordings/x.h5`` with ``<study>/study.json``), else its folder."""
-    folder = Path(recording).resolve().parent
-    if folder.name == "recordings" and (folder.parent / STUDY_FILE).is_file():
-        return folder.parent
-    return folder

@@ -89,5 +89,5 @@ def test_close_stops_a_running_job_and_waits(qtbot):
     threading.Timer(0.0, gate.set).start()
     assert worker.close(timeout=10)
     assert not worker.running
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="was started already"):
         worker.start()

@@ -117,7 +117,7 @@ def test_untimed_cine_needs_fps_and_subject_is_required(tmp_path, capsys):
     assert main(["import", "dicom", src, str(tmp_path / "b.h5"), "--subject", "S1", "--fps", "10"]) == 0
     with Recording.open(tmp_path / "b.h5") as rec:
         assert rec.stream("video").t_ns[1] == 100_000_000
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="^2$"):  # argparse's exit status for a usage error
         main(["import", "dicom", src, str(tmp_path / "c.h5")])
     assert "--subject" in capsys.readouterr().err
     assert main(["import", "dicom", str(tmp_path / "nothing.dcm"), str(tmp_path / "d.h5"), "--subject", "S1"]) == 2

@@ -63,11 +63,11 @@ def test_direct_chunks_read_back_bit_identical_with_plain_h5py(tmp_path):
 
 def test_damaged_chunk_is_an_error_not_garbage():
     good = encode_lz4(_frames(1)[0].tobytes())
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="lz4 chunk cut short"):
         decode_lz4(good[:-10])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="expected 123"):
         decode_lz4(good, expected_size=123)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="shorter than its header"):
         decode_lz4(good[:5])
 
 

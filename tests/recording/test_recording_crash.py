@@ -13,6 +13,7 @@ import pytest
 
 from usdemo.errors import RecordingError
 from usdemo.recording import Recording, recover, rewrite
+from usdemo.recording.summary import summarize
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL and flock are POSIX")
 
@@ -88,7 +89,7 @@ def test_swmr_file_is_readable_while_being_written(writer, tmp_path):
         rec.refresh()
         assert len(rec.stream("ft")) > before
         check_intact(rec, writer.flushed)
-        assert rec.summary()["streams"]["ft"]["count"] == len(rec.stream("ft"))
+        assert summarize(rec)["streams"]["ft"]["count"] == len(rec.stream("ft"))
 
 
 @pytest.mark.parametrize("delay_s", [0.0, 0.13])

@@ -8,6 +8,7 @@ from recording_data import FRAME_SHAPE, make_data, write_full
 
 from usdemo.errors import ConfigError, RecordingError
 from usdemo.recording import FORMAT, FORMAT_VERSION, DiskFullError, Recording, RecordingWriter, rewrite
+from usdemo.recording.summary import summarize
 
 
 def test_every_field_round_trips(full_file, data):
@@ -61,7 +62,7 @@ def test_events_counters_and_sim_truth(full_file, data):
 
 def test_summary_reports_rates_gaps_and_counters(full_file):
     with Recording.open(full_file) as rec:
-        s = rec.summary()
+        s = summarize(rec)
     json.dumps(s)  # `usdemo info --json` prints it as it is
     assert s["subject"] == "S07" and s["complete"] and s["events"]["by_kind"]["marker"] == 1
     ft = s["streams"]["ft"]
@@ -76,7 +77,7 @@ def test_summary_counts_gaps(tmp_path):
     with RecordingWriter(tmp_path / "g.h5", subject="S1", frame_shape=None, streams={"ft": {"nominal_rate_hz": 100}}) as w:
         w.append("ft", np.zeros((len(t), 6)), t)
     with Recording.open(tmp_path / "g.h5") as rec:
-        gaps = rec.summary()["streams"]["ft"]["gaps"]
+        gaps = summarize(rec)["streams"]["ft"]["gaps"]
     assert gaps["count"] == 2 and gaps["largest_s"] == pytest.approx(0.61) and gaps["missing_estimate"] == 50 + 60
 
 

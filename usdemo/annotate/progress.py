@@ -11,7 +11,8 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-from usdemo.annotate import JournalWarning, LabelStore, RecordingRef
+from usdemo.annotate.journal import JournalWarning
+from usdemo.annotate.store import LabelStore, RecordingRef
 from usdemo.errors import UsdemoError
 
 

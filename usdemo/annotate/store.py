@@ -235,7 +235,7 @@ class LabelStore:
 
     @classmethod
     def for_recording(cls, recording: str | os.PathLike, study: str | os.PathLike | None = None) -> LabelStore:
-        from usdemo.study import default_study_root
+        from usdemo.study_paths import default_study_root
 
         return cls.for_study(study if study is not None else default_study_root(recording))
 

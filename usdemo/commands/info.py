@@ -69,12 +69,13 @@ def format_summary(summary: dict) -> str:
 def run(args) -> int:
     from usdemo.interop.portable import reader_needs
     from usdemo.recording import Recording
+    from usdemo.recording.summary import summarize
 
     summaries, failed = [], []
     for path in args.files:
         try:
             with Recording.open(path) as rec:
-                summary = rec.summary()
+                summary = summarize(rec)
             if summary.get("compression") is not None:
                 summary["video_reader"] = reader_needs(summary["compression"])
             summaries.append(summary)

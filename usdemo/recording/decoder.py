@@ -213,7 +213,7 @@ def _attach(name: str) -> shared_memory.SharedMemory:
 
 
 def _serve(requests, replies) -> None:
-    from usdemo.recording.frame_cache import WindowReader
+    from usdemo.recording.signal_window import WindowReader
     from usdemo.recording import Recording
 
     from usdemo.recording.chunks import FrameDecoder

@@ -342,12 +342,6 @@ class Recording:
             out[name] = {key: _read(self.path, ds, slice(0, n)) for key, ds in sub.items() if isinstance(ds, h5py.Dataset)}
         return out
 
-    def summary(self) -> dict:
-        """Streams, rates, gaps, counters, metadata and events, for ``usdemo info``."""
-        from usdemo.recording.summary import summarize
-
-        return summarize(self)
-
 
 def _check(path: Path, f: h5py.File) -> None:
     """RecordingError unless ``f`` is a usdemo recording this version reads."""
