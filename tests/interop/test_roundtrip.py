@@ -68,7 +68,9 @@ def test_plus_round_trip_gives_the_same_poses_and_times(recording, tmp_path, nam
         assert np.array_equal(status, fs.pose_valid)
         m = seq.transforms()
         want = Rotation.from_quat(fs.quat, scalar_first=True).as_matrix()
-        assert np.allclose(m[:, :3, :3], want, atol=1e-8) and np.all(m[:, :3, 3] == 0) and np.all(m[:, 3] == [0, 0, 0, 1])
+        ok = fs.pose_valid
+        assert np.allclose(m[ok, :3, :3], want[ok], atol=1e-8) and np.all(m[:, :3, 3] == 0) and np.all(m[:, 3] == [0, 0, 0, 1])
+        assert np.array_equal(m[~ok], np.broadcast_to(np.eye(4), m[~ok].shape))  # INVALID carries identity
         wrench = np.array([[float(v) for v in f["ProbeWrench"].split()] for f in seq.frame_fields])
         assert np.allclose(wrench[fs.force_valid], fs.wrench[fs.force_valid], rtol=1e-8)
         assert np.array_equal(seq.frames, rec.frames(range(rec.n_frames)))
@@ -107,3 +109,30 @@ def test_a_stopped_export_leaves_nothing(recording, tmp_path):
     records = list(export_mcap(recording, tmp_path / "scan.mcap", stop=lambda: True))
     assert records[-1].kind == "stopped"
     assert not list(tmp_path.iterdir())
+
+
+def test_mcap_registers_only_used_schemas_and_publishes_the_orientation_on_tf(recording, video_only, tmp_path):
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for source, images in ((recording, "png"), (video_only, "raw")):
+        out = tmp_path / f"{source.stem}.mcap"
+        run_to_end(export_mcap(source, out, images=images))
+        with open(out, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            used = {c.schema_id for c in summary.channels.values()}
+            assert set(summary.schemas) == used, {s.name for s in summary.schemas.values()}
+            tf = [(m, schema.name) for schema, channel, m in reader.iter_messages(topics=["/tf"])]
+        if source == video_only:
+            assert not tf and {s.name for s in summary.schemas.values()} == {"sensor_msgs/msg/Image", "std_msgs/msg/String"}
+            continue
+        assert tf and tf[0][1] == "tf2_msgs/msg/TFMessage"
+        with Recording.open(recording) as rec:
+            imu = rec.stream("imu")
+            assert len(tf) == len(imu.t_ns)
+            first = store.deserialize_cdr(tf[0][0].data, "tf2_msgs/msg/TFMessage").transforms[0]
+            q = first.transform.rotation
+            assert first.header.frame_id == "world" and first.child_frame_id == "probe"
+            assert np.allclose([q.w, q.x, q.y, q.z], imu.values()[0]) and tf[0][0].log_time == rec.t0_utc_ns + imu.t_ns[0]

@@ -13,6 +13,7 @@ import pytest
 
 from usdemo.errors import RecordingError
 from usdemo.recording import Recording, recover, rewrite
+from usdemo.recording.summary import summarize
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL and flock are POSIX")
 
@@ -88,7 +89,7 @@ def test_swmr_file_is_readable_while_being_written(writer, tmp_path):
         rec.refresh()
         assert len(rec.stream("ft")) > before
         check_intact(rec, writer.flushed)
-        assert rec.summary()["streams"]["ft"]["count"] == len(rec.stream("ft"))
+        assert summarize(rec)["streams"]["ft"]["count"] == len(rec.stream("ft"))
 
 
 @pytest.mark.parametrize("delay_s", [0.0, 0.13])
@@ -128,3 +129,20 @@ def test_recover_refuses_what_it_cannot_help(tmp_path, full_file):
         recover(junk)
     with pytest.raises(RecordingError, match="no such file"):
         recover(tmp_path / "nope.h5")
+
+
+def test_a_writer_behind_flushes_by_the_samples_age_not_by_when_it_got_them(tmp_path):
+    """Samples that waited 0.3 s in a queue are due at once: a crash loses at most the flush interval of acquisition."""
+    from usdemo.recording import RecordingWriter
+
+    kept = {}
+    for by_sample in (False, True):
+        t0 = time.monotonic_ns() - 1_000_000_000  # the recording began a second ago
+        w = RecordingWriter(tmp_path / f"aged-{by_sample}.h5", subject="S1", frame_shape=None,
+                            streams={"imu": {"nominal_rate_hz": 100.0}}, swmr=True, flush_interval_s=0.25,
+                            t0_monotonic_ns=t0, age_from_sample_time=by_sample)
+        acquired = time.monotonic_ns() - t0 - 300_000_000  # acquired 0.3 s ago, handed over only now
+        w.append("imu", np.tile([1.0, 0, 0, 0], (3, 1)).astype(np.float32), acquired + np.arange(3) * 10_000_000)
+        kept[by_sample] = w.written["imu"]
+        w.close()
+    assert kept == {False: 0, True: 3}
