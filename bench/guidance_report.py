@@ -16,7 +16,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-from statsmodels.stats.contingency_tables import mcnemar
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- guidance:begin (bench/guidance_report.py) -->", "<!-- guidance:end -->"
@@ -30,85 +29,113 @@ def num(v, d=1) -> str:
     return "-" if v is None else f"{v:.{d}f}"
 
 
-def method(result: dict, label: str) -> dict | None:
-    return next((m for m in result["methods"] if m["method"] == label), None)
+def method(doc: dict, label: str) -> dict | None:
+    return next((m for m in doc["methods"] if m["method"] == label), None)
 
 
-def paired(a: dict, b: dict, keep: np.ndarray, kind: str | None = None) -> dict:
-    """McNemar's exact test on the starts in ``keep``: did a succeed where b failed, and back."""
-    if "steps_per_start" not in a or "steps_per_start" not in b:  # a result file without per-start outcomes
-        rate = (lambda m: m["per_kind"][kind]["success_rate"]) if kind else (lambda m: m["success_rate"])
-        return {"a": rate(a), "b": rate(b), "only_a": None, "only_b": None, "p": float("nan"), "n": int(keep.sum())}
-    sa = np.array([s is not None for s in a["steps_per_start"]])[keep]
-    sb = np.array([s is not None for s in b["steps_per_start"]])[keep]
-    table = [[int(np.sum(sa & sb)), int(np.sum(sa & ~sb))], [int(np.sum(~sa & sb)), int(np.sum(~sa & ~sb))]]
-    p = float(mcnemar(table, exact=True).pvalue) if table[0][1] + table[1][0] else 1.0
-    return {"a": float(sa.mean()) if len(sa) else None, "b": float(sb.mean()) if len(sb) else None,
-            "only_a": table[0][1], "only_b": table[1][0], "p": p, "n": int(keep.sum())}
+def ci(rate: dict | None) -> str:
+    """'52 % [45, 59] (n = 200)' from a rate with its Wilson interval."""
+    if not rate or rate.get("rate") is None:
+        return "-"
+    lo, hi = rate["ci95"]
+    return f"{100 * rate['rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
-def reachable_mask(result: dict, kind: str | None = None) -> np.ndarray:
-    starts = result["starts_detail"]
-    return np.array([s["reachable"] and (kind is None or s["kind"] == kind) for s in starts])
+def half_width(rate: dict | None) -> float:
+    if not rate or not rate.get("ci95"):
+        return float("nan")
+    lo, hi = rate["ci95"]
+    return 50.0 * (hi - lo)
 
 
-def _p(t: dict) -> str:
-    return "" if t["p"] != t["p"] else f"; McNemar p = {t['p']:.2g}"
+def test_of(doc: dict, a: str, b: str) -> dict | None:
+    return next((t for t in doc.get("mcnemar", []) if t["first"] == a and t["second"] == b), None)
+
+
+def _p(t: dict | None) -> str:
+    return "" if t is None else f"; McNemar p = {t['p']:.2g} ({t['only_first']} starts only the first, {t['only_second']} only the second)"
 
 
 def verdict(ok: bool) -> str:
     return "**met**" if ok else "**missed**"
 
 
+def model_methods(doc: dict) -> list[dict]:
+    return [m for m in doc["methods"] if m["scorer"] == "model" and m["n"] > 1]
+
+
+def oracle_for(doc: dict, m: dict) -> dict | None:
+    sampler_label = m["method"].split(" ", 1)[1] if m.get("model") and " " in m["method"] else m["method"]
+    return method(doc, f"oracle-{sampler_label}") or method(doc, "oracle")
+
+
+def floor_label(m: dict) -> str:
+    return f"{m['model']} random-accept" if m.get("model") and " " in m["method"] else "random-accept"
+
+
 def findings(doc: dict) -> list[str]:
     """Sentences read off the results (each computed; none is written before the run)."""
     out = []
-    for variant, result in doc["evals"].items():
-        keep = reachable_mask(result)
-        model = [m for m in result["methods"] if m["scorer"] == "model"]
-        if not model:
-            continue
-        best = max(model, key=lambda m: m["success_rate"] or 0)
-        oracles = [m for m in result["methods"] if m["scorer"] == "oracle"]
-        top = max(oracles, key=lambda m: m["success_rate"] or 0) if oracles else None
-        rhos = [(m["method"], (m.get("spearman_q_qstar") or {}).get("median")) for m in model]
-        rho_text = ", ".join(f"{k} {num(v, 2)}" for k, v in rhos)
-        line = (f"- {variant}: the best model-guided method is {best['method']} with {pct(best['success_rate'])} of the "
-                f"reachable starts")
-        if top is not None:
-            line += (f"; the best oracle reaches {pct(top['success_rate'])} ({top['method']}), so the proposals, not the "
-                     f"bound or the step count, limit success")
-        out.append(line + f". Median Spearman correlation of Q with q* over one decision's candidates: {rho_text}.")
-        by = {m["method"]: m for m in model}
-        for small, large in (("cem:200", "cem"), ("gmm:200", "gmm")):
-            if small in by and large in by:
-                t = paired(by[large], by[small], keep)
-                if t["p"] == t["p"]:
-                    word = "fewer" if (t["a"] or 0) < (t["b"] or 0) else ("more" if (t["a"] or 0) > (t["b"] or 0) else "as many")
-                    out.append(f"  - {large} with {by[large]['n']} candidates succeeds on {word} starts than with "
-                               f"{by[small]['n']} ({pct(t['a'])} against {pct(t['b'])}; McNemar p = {t['p']:.2g}): "
-                               + ("searching Q harder finds candidates where Q is wrong more often than where q* is high."
-                                  if word == "fewer" and t["p"] < 0.05 else "the difference is within chance at this sample size."
-                                  if t["p"] >= 0.05 else "a wider search helps."))
+    starts = doc["starts_detail"]
+    reach = [s for s in starts if s["reachable"]]
+    by_subject = {}
+    for s in starts:
+        by_subject.setdefault(s["subject"], [0, 0])
+        by_subject[s["subject"]][0] += 1
+        by_subject[s["subject"]][1] += int(s["reachable"])
+    worst = min(by_subject.items(), key=lambda kv: kv[1][1] / kv[1][0])
+    near = sum(1 for s in reach if s["best_q"] < 0.6)
+    out.append(f"- {len(starts)} starts on {len(by_subject)} held-out subjects, {len(reach)} reachable "
+               f"({len(starts) - len(reach)} not: no state within {doc['steps']} steps' bound reaches q* >= 0.5 at the "
+               f"start's slide); the fewest reachable on {worst[0]} ({worst[1][1]} of {worst[1][0]}); {near} reachable "
+               "starts have a best q* below 0.6.")
+    stay, rnd = method(doc, "stay"), method(doc, "random")
+    out.append(f"- Floors on the reachable starts: stay {ci(stay['reachable'])}, random {ci(rnd['reachable'])}, "
+               "random-accept per model " + ", ".join(f"{m['model']} {ci(m['reachable'])}" for m in doc["methods"]
+                                                      if m["method"].endswith("random-accept")) + ".")
+    for m in model_methods(doc):
+        o = oracle_for(doc, m)
+        floors = [(f, test_of(doc, m["method"], f)) for f in ("stay", "random", floor_label(m))]
+        above = [f for f, t in floors if t is not None and t["p"] < 0.05 and t["only_first"] > t["only_second"]]
+        t_or = test_of(doc, m["method"], o["method"]) if o else None
+        rho = (m.get("spearman_q_qstar") or {}).get("median")
+        line = (f"- {m['method']}: {ci(m['reachable'])} of the reachable starts end in a good state; "
+                + (f"above {', '.join(above)} (McNemar p < 0.05)" if above else "above no floor at p < 0.05")
+                + (f"; its oracle {ci(o['reachable'])}" + (" is above it (McNemar p = " + f"{t_or['p']:.2g})" if t_or and
+                   t_or["p"] < 0.05 and t_or["only_second"] > t_or["only_first"] else f" (McNemar p = {t_or['p']:.2g})"
+                   if t_or else "") if o else "")
+                + f"; median Spearman of Q with q* over a decision's candidates {num(rho, 2)}.")
+        out.append(line)
     return out
 
 
 def eval_tables(doc: dict) -> list[str]:
-    out = []
-    for variant, result in doc["evals"].items():
-        c = result["methods"][0]["counts"]
-        out += [f"### {variant.capitalize()} ({result['backbone']}), held-out {', '.join(result['subjects'])}", "",
-                f"{c['starts']} starts, {c['reachable']} reachable ({c['unreachable']} unreachable: the unreported slide), "
-                f"{result['steps']} steps, bound {result['bound']['deg']:g} deg / {result['bound']['force_n']:g} N, "
-                f"Fz >= {result['bound']['fz_min']:g} N.", "",
-                "| method | success (reachable) | success (all) | median steps | pose | force | both "
-                "| model evaluations / decision | Spearman Q vs q* (median) |", "|---|---|---|---|---|---|---|---|---|"]
-        for m in result["methods"]:
-            k = m["per_kind"]
-            rho = (m.get("spearman_q_qstar") or {}).get("median")
-            out.append(f"| {m['method']} | {pct(m['success_rate'])} | {pct(m['success_rate_all'])} | {num(m['median_steps'])} "
-                       f"| {pct(k['pose']['success_rate'])} | {pct(k['force']['success_rate'])} | {pct(k['both']['success_rate'])} "
-                       f"| {m['evaluations_per_decision']:.0f} | {num(rho, 2)} |")
+    c = doc["methods"][0]["counts"]
+    b = doc["bound"]
+    out = [f"{c['starts']} starts, {c['reachable']} reachable, {doc['steps']} steps, bound {b['deg']:g} deg / "
+           f"{b['force_n']:g} N, Fz >= {b['fz_min']:g} N. Rates with Wilson 95 % intervals; 'first good': median "
+           "step at which the successful starts first reached q* >= 0.5; 'moves': decisions that moved the probe.", "",
+           "| method | success (reachable) | success (all) | first good | pose | force | both | moves / decisions "
+           "| Spearman Q vs q* (median) |", "|---|---|---|---|---|---|---|---|---|"]
+    for m in doc["methods"]:
+        k = m["per_kind"]
+        rho = (m.get("spearman_q_qstar") or {}).get("median")
+        cnt = m["counts"]
+        out.append(f"| {m['method']} | {ci(m['reachable'])} | {ci(m['all'])} | {num(m['median_steps'])} "
+                   f"| {ci(k['pose'])} | {ci(k['force'])} | {ci(k['both'])} "
+                   f"| {cnt['moves']} / {cnt['decisions']} | {num(rho, 2)} |")
+    out.append("")
+    mains = model_methods(doc)
+    if mains:
+        out += ["Per held-out subject (reachable / starts; successes of each model method on its reachable starts):", "",
+                "| subject | fold | reachable | " + " | ".join(m["method"] for m in mains) + " |",
+                "|---|---|---|" + "---|" * len(mains)]
+        fold_of = {s["subject"]: s.get("fold", "") for s in doc["starts_detail"]}
+        for subj in sorted(mains[0]["per_subject"]):
+            n = sum(1 for s in doc["starts_detail"] if s["subject"] == subj)
+            r = mains[0]["per_subject"][subj]["n"]
+            out.append(f"| {subj} | {fold_of.get(subj, '')} | {r} / {n} | "
+                       + " | ".join(str(m["per_subject"][subj]["successes"]) for m in mains) + " |")
         out.append("")
     return out
 
@@ -137,48 +164,18 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
                              f"{per_candidate / 1e3:.0f} thousand multiply-adds per candidate ({per_candidate * 1000 / 1e6:.0f} "
                              f"million for 1000), its image encoder {per_image / 1e6:.0f} million per image, so no sampler "
                              "can meet 1.1x at N = 1000 with this preset.)")
-    for variant, result in doc["evals"].items():
-        keep = reachable_mask(result)
-        rnd, stay = method(result, "random"), method(result, "stay")
-        for m in result["methods"]:
-            if m["scorer"] != "model":
-                continue
-            oracle = method(result, "oracle" if method(result, "oracle") else f"oracle-{m['method']}")
-            s, r, o = m["success_rate"] or 0.0, (rnd["success_rate"] or 0.0), (oracle["success_rate"] or 0.0)
-            vs = paired(m, rnd, keep)
-            lines.append(
-                f"- {variant} {m['method']}: success {pct(s)} of {int(keep.sum())} reachable starts (target >= 80 %: {verdict(s >= 0.8)}); "
-                f"random {pct(r)} (target >= 2x: {verdict(s >= 2 * r and s > 0)}{_p(vs)}); "
-                f"oracle {pct(o)} (target within 10 points: {verdict(o - s <= 0.10)}).")
-        paper = method(result, "paper")
-        if paper:
-            for m in result["methods"]:
-                if m["scorer"] == "model" and m["sampler"] in ("cem", "gmm") and 5 * m["n"] <= paper["n"]:
-                    ratio = m["n"] / paper["n"]
-                    t = paired(m, paper, keep)
-                    ok = (m["success_rate"] or 0) >= (paper["success_rate"] or 0) and ratio <= 0.2
-                    lines.append(f"- {variant} {m['method']} against paper: success {pct(m['success_rate'])} vs "
-                                 f"{pct(paper['success_rate'])} with {m['n']} candidates per decision against {paper['n']} "
-                                 f"({m['evaluations_per_decision']:.0f} against {paper['evaluations_per_decision']:.0f} model "
-                                 "evaluations per decision as run: paper scores none where no demonstration lies within the bound) "
-                                 f"(target: paper's success with <= 1/5: {verdict(ok)}{_p(t)}).")
-        del stay
-    force = {v: r for v, r in doc["evals"].items()}
-    main_label = next(iter(force.values()))["methods"][0]["method"] if force else None
-    if {"net1"} <= set(force) and main_label:
-        keep = reachable_mask(force["net1"], "force")
-        n1 = method(force["net1"], main_label)
-        for v in ("net2", "net4"):
-            if v in force:
-                m = method(force[v], main_label)
-                t = paired(m, n1, keep, "force")
-                clearly = t["p"] < 0.05 if t["p"] == t["p"] else (t["a"] or 0) - (t["b"] or 0) >= 0.2
-                ok = (t["a"] or 0) >= 0.85 and (t["a"] or 0) > (t["b"] or 0) and clearly
-                detail = (f"{v} alone fixed {t['only_a']}, net1 alone {t['only_b']}; McNemar p = {t['p']:.2g}"
-                          if t["p"] == t["p"] else "no per-start outcomes in this file: 'clearly' read as >= 20 points")
-                lines.append(f"- Starts bad by force, {main_label}: {v} {pct(t['a'])} against net1 {pct(t['b'])} on "
-                             f"{t['n']} reachable force starts ({detail}; target {v} >= 85 % and net1 clearly less: "
-                             f"{verdict(ok)}).")
+    starts = len(doc["starts_detail"])
+    widest = max(half_width(m["reachable"]) for m in doc["methods"])
+    lines.append(f"- Guidance figures on >= 200 held-out starts with intervals <= +-7 points: {starts} starts, widest "
+                 f"interval on the reachable starts +-{widest:.1f} points: {verdict(starts >= 200 and widest <= 7.0)}.")
+    for m in model_methods(doc):
+        o = oracle_for(doc, m)
+        s_rate, o_rate = m["reachable"]["rate"] or 0.0, (o["reachable"]["rate"] or 0.0) if o else 0.0
+        floors = [test_of(doc, m["method"], f) for f in ("stay", "random", floor_label(m))]
+        above = all(t is not None and t["p"] < 0.05 and t["only_first"] > t["only_second"] for t in floors)
+        lines.append(f"- {m['method']}: success {pct(s_rate)} of {m['reachable']['n']} reachable starts (target >= 80 %: "
+                     f"{verdict(s_rate >= 0.8)}); above every floor (stay, random, random-accept) by McNemar p < 0.05: "
+                     f"{verdict(above)}; oracle {pct(o_rate)} (target within 10 points: {verdict(o_rate - s_rate <= 0.10)}).")
     return lines
 
 
@@ -222,16 +219,6 @@ def timing_table(timing: dict) -> list[str]:
                        f"| {d['evaluations']} | {paper_way} |")
         out.append("")
     return out
-
-
-def _reused(doc: dict) -> str:
-    reused = [k for k, v in (doc.get("training") or {}).items() if v and v.get("reused")]
-    if not reused:
-        return ""
-    commits = sorted({(doc["training"][k].get("commit") or "?")[:10] for k in reused})
-    secs = sum(doc["training"][k].get("seconds") or 0 for k in reused)
-    return (f"; the models ({', '.join(reused)}) were trained by an earlier run of the same script with the same "
-            f"inputs (commit {', '.join(commits)}, {secs / 60:.1f} minutes of training) and reused")
 
 
 def provenance(doc: dict) -> str:
@@ -311,38 +298,50 @@ run = run_to_end(guide_recording(guide, "scan.h5", "0:600:30"))  # a Progress pe
 From bad starts on subjects the model never saw (neither trained on nor used to choose the
 checkpoint; `guide-eval` refuses others), each method's proposal is executed by a simulated
 hand with noise, the phantom re-renders the image, and its ground truth q* judges the new
-state; success is q* >= 0.5 within the steps. Every phantom call is in
-`usdemo/guide/phantom_env.py`.
+state. Every method runs every step; a start **succeeds** when the method ends in a good
+state: {success}. Every phantom call is in `usdemo/guide/phantom_env.py`.
 
 - Starts: {start_distribution}.
 - Execution: {execution_noise}.
+- **Reachable**, decided for each start before any method runs and without them: {reachability}.
+  Rates are given over the reachable starts and over all.
 - Methods on the same starts and noise seeds: each sampler with the model's Q; `oracle`, the
-  same sampler scoring with q* itself (it even knows the unreported slide: the ceiling);
-  `random`; `stay`.
-- Unreachable: {reachability}; success rates are over the reachable starts, and over all.
-- Also reported: median steps, per start kind, the Spearman correlation of Q with q* over
-  each candidate set, model evaluations per decision. Same seed, same result.
+  same sampler scoring with q* itself (it even knows the unreported slide); and three floors:
+  `stay` (hold the probe), `random` (one uniform move within the bound, always taken) and
+  `random-accept` (one uniform candidate, taken only when the model's Q prefers it to where
+  the probe is: the samplers' own accept rule, so a sampler is judged against chance under
+  the same rule).
+- Every rate carries a Wilson 95 % interval; methods are compared on the same starts with
+  McNemar's exact test. Also reported: the step a success first reached a good image, per
+  start kind and subject, the Spearman correlation of Q with q* over each decision's
+  candidates, how many decisions moved the probe. Same seed, same result.
 """
 
 
 def guidance_md(doc: dict, timing: dict | None) -> str:
-    first = next(iter(doc["evals"].values()))
-    text = USAGE.replace("{start_distribution}", first["start_distribution"]).replace(
-        "{execution_noise}", first["execution_noise"]).replace("{reachability}", first["reachability"])
+    text = USAGE.replace("{start_distribution}", doc["start_distribution"]).replace(
+        "{execution_noise}", doc["execution_noise"]).replace("{reachability}", doc["reachability"]).replace(
+        "{success}", doc["success"])
     inp = doc["inputs"]
+    folds = doc["folds"]
+    fold_times = ", ".join(f"{f['run']} {f['seconds'] / 60:.1f}" for f in folds)
+    abl = doc.get("ablation", {})
     lines = [text, "## Results", "",
-             f"Generated by `bench/guidance_report.py` from docs/guidance.json ({provenance(doc)}) "
+             f"Generated by `bench/guidance_report.py` from docs/guidance.json ({provenance(doc)}; phantom "
+             f"`{doc.get('phantom_version', '?')}`) "
              + (f"and docs/guidance-timing.json ({provenance(timing)})" if timing else "") + ".", "",
-             f"Models: small backbone (64x64), trained on phantom subjects {', '.join(map(str, inp['train_subjects']))} "
-             f"({inp['seconds']:g} s each at {inp['fps']:g} fps), image-only warm start {inp['warm_epochs']} epochs then "
-             f"{inp['epochs']} joint epochs, every checkpoint chosen on training data (split 'none'); evaluated on "
-             f"subjects {', '.join(map(str, inp['eval_subjects']))}. "
-             + (f"The models were evaluated by {doc['parallel_parts']} runs of the script in parallel, merged with "
-                f"`--merge`; the longest took {doc['seconds'] / 60:.1f} minutes"
-                if doc.get("parallel_parts") else f"The whole script took {doc['seconds'] / 60:.1f} minutes")
-             + " on the shared 2-core machine" + _reused(doc) + ".", "",
+             f"Models: the ablation's ({abl.get('folder', '?')}, trained by commit(s) "
+             f"{', '.join(c[:10] for c in abl.get('trained_by_commits', [])) or '?'}; see [results.md](results.md)): "
+             f"per fold its seed-0 {', '.join(inp['variants'])}, trained on the annotators' merged votes of the fold's "
+             f"training subjects, checkpoints chosen on their validation subjects. Each fold's models are evaluated "
+             f"together on the fold's test subjects ({len(folds)} folds: every subject held out once), "
+             f"{inp['starts_per_subject']} starts per subject (kinds in turn), rendered at "
+             f"{inp['frame_size'][0]}x{inp['frame_size'][1]} as the study was. Samplers: {', '.join(inp['samplers'])} "
+             f"(N = {inp['n']} where the name gives none). The folds took {doc['fold_seconds_sum'] / 60:.1f} minutes in all "
+             f"({fold_times}) on the shared 2-core machine; this "
+             f"run of the script {doc['seconds'] / 60:.1f} minutes (folds finished earlier are read back).", "",
              "### Targets", "", *targets(doc, timing), "", "### What the numbers say", "", *findings(doc), "",
-             *eval_tables(doc)]
+             "### Every method on the same starts", "", *eval_tables(doc)]
     if timing:
         lines += ["## Decision time (`bench/guidance.py`)", "",
                   f"CPU time of one process on one thread, medians of {timing['inputs']['repeats']} "
@@ -362,12 +361,11 @@ def performance_section(doc: dict, timing: dict | None) -> str:
                          + ", ".join(f"{k} {v['decision_ms']:.1f} ms ({v['ratio_to_embedding']:.2f}x)" for k, v in row.items())
                          + f"; the paper's way (whole network per candidate) {r['full_forward']['per_candidate_ms'] * 1000 / 1e3:.1f} s"
                          " (extrapolated).")
-    for variant, result in doc["evals"].items():
-        model = [m for m in result["methods"] if m["scorer"] == "model"]
-        oracle = max((m for m in result["methods"] if m["scorer"] == "oracle"), key=lambda m: m["success_rate"] or 0)
-        lines.append(f"- Closed loop, {variant}, success on {model[0]['counts']['reachable']} reachable held-out starts "
-                     f"within {result['steps']} steps: " + ", ".join(f"{m['method']} {pct(m['success_rate'])}" for m in model)
-                     + f"; random {pct(method(result, 'random')['success_rate'])}, best oracle {pct(oracle['success_rate'])}.")
+    model = model_methods(doc)
+    lines.append(f"- Closed loop, {len(doc['starts_detail'])} held-out starts ({model[0]['counts']['reachable'] if model else 0} "
+                 f"reachable), a good state held after {doc['steps']} steps: "
+                 + ", ".join(f"{m['method']} {pct(m['success_rate'])}" for m in model)
+                 + f"; stay {pct(method(doc, 'stay')['success_rate'])}, random {pct(method(doc, 'random')['success_rate'])}.")
     lines += ["", f"Details and targets: [guidance.md](guidance.md) ({provenance(doc)}).", END]
     return "\n".join(lines)
 

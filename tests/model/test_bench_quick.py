@@ -38,3 +38,12 @@ def test_quick_ablation_then_guide_eval_end_to_end_and_resume(tmp_path):
     labels = [m["method"] for m in g["methods"]]
     assert {"paper:100", "cem:100", "random-accept", "random", "stay"} <= set(labels)
     assert all(m["all"]["ci95"] is not None for m in g["methods"])
+    perf = tmp_path / "performance.md"
+    perf.write_text("# Performance\n")
+    run = _run(ROOT / "bench" / "guidance_report.py", "--eval", guidance, "--timing", tmp_path / "none.json",
+               "--md", tmp_path / "guidance.md", "--performance", perf, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    md = (tmp_path / "guidance.md").read_text()
+    assert "random-accept" in md and "Wilson" in md and "<!-- guidance:begin" in perf.read_text()
+    run = _run(ROOT / "bench" / "results_doc.py", results, cwd=tmp_path)
+    assert run.returncode == 0 and (tmp_path / "img" / "ablation-box.png").exists(), run.stderr[-2000:]

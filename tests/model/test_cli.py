@@ -72,6 +72,26 @@ def test_ablate_writes_table_and_chart(study, tmp_path, capsys):
     assert image is not None and image.shape == (540, 960, 3) and image.std() > 10
 
 
+@pytest.mark.slow
+def test_ablate_seeds_pairing_files_and_resume(study, tmp_path, capsys):
+    """Two seeds per fold; every model keeps its held-out predictions; a second run reads them back."""
+    out = tmp_path / "ablation"
+    args = ("ablate", study, "--folds", "3", "--seeds", "2", "--out", out, "--variants", "net4",
+            "--epochs", "1", "--warm-start-epochs", "1", *TINY)
+    assert usdemo(*args) == 0
+    first = (out / "ablation.csv").read_text()
+    assert len(first.splitlines()) == 1 + 3 * 2 * 2  # folds x seeds x (image, net4)
+    assert sorted(p.parent.name for p in out.glob("run-01/seed-*/*/test_scores.npz")) == ["image", "image", "net4", "net4", "warm-start", "warm-start"]
+    with pytest.raises(ConfigError, match="already holds an ablation"):
+        usdemo(*args)
+    capsys.readouterr()
+    assert usdemo(*args, "--resume") == 0
+    assert "finished earlier, read back" in capsys.readouterr().out
+    assert (out / "ablation.csv").read_text() == first
+    with pytest.raises(ConfigError, match="trained with other lr"):
+        usdemo(*args, "--resume", "--lr", "0.5")
+
+
 def test_export_checks_against_onnxruntime(study, tmp_path, capsys):
     pytest.importorskip("onnx")
     pytest.importorskip("onnxruntime")

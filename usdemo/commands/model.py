@@ -72,11 +72,18 @@ def add_parsers(sub) -> None:
     p.add_argument("--batch-size", type=_number(int, 1), default=64, metavar="N")
     p.set_defaults(handler="usdemo.commands.model:evaluate")
 
-    p = sub.add_parser("ablate", help="the paper's ablation: Net1-Net4, several runs each",
-                       description="Train Net1-Net4 (after one image-only warm start per run) RUNS times, run r "
-                       "holding out subject r; write a mean +- std table and a bar chart.")
-    p.add_argument("data", nargs="+", metavar="DATA", help="recordings (.h5) or study folders (two subjects or more)")
-    p.add_argument("--runs", type=_number(int, 1), default=5, metavar="N", help="runs per network (default 5, as the paper)")
+    p = sub.add_parser("ablate", help="the paper's ablation: image-only and Net1-Net4, by subject, several seeds",
+                       description="Train the image-only model and Net1-Net4 on grouped k-fold by subject (each fold's "
+                       "subjects held out and scored once), SEEDS times per fold: one image-only warm start per fold and "
+                       "seed, then every model the same --epochs from it (epoch 0 may be kept). Writes a mean +- std "
+                       "table, a bar chart and every model's held-out predictions (test_scores.npz) for pairing by "
+                       "subject; --resume goes on where a stopped ablation stopped.")
+    p.add_argument("data", nargs="+", metavar="DATA", help="recordings (.h5) or study folders (three subjects or more)")
+    p.add_argument("--folds", type=_number(int, 2), default=5, metavar="K", help="folds by subject (default 5)")
+    p.add_argument("--runs", type=_number(int, 1), default=None, metavar="N", help="run only the first N folds (default all)")
+    p.add_argument("--seeds", type=_number(int, 1), default=1, metavar="S",
+                   help="training runs per fold (the paper trained each network 5 times)")
+    p.add_argument("--resume", action="store_true", help="go on with the ablation in --out (finished models are read back)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--variants", nargs="+", choices=VARIANT_CHOICES, default=list(VARIANT_CHOICES))
     _training_options(p, ablation=True)
@@ -172,7 +179,9 @@ def ablate(args) -> int:
         if event.kind == "run":
             tqdm.write(ablation_run_line(event))
 
-    result = run_in_terminal(run_ablation(cfg, runs=args.runs, variants=tuple(args.variants)), unit="batch",
+    job = run_ablation(cfg, runs=args.runs, variants=tuple(args.variants), folds=args.folds, seeds=args.seeds,
+                       resume=args.resume)
+    result = run_in_terminal(job, unit="batch",
                              on_progress=show, kinds=BAR_KINDS)
     for line in ablation_summary(result, args.out):
         print(line)

@@ -273,7 +273,9 @@ def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, see
     row_path, scores_path = folder / "row.json", folder / "test_scores.npz"
     if row_path.exists() and (folder / "best.pt").exists():
         yield Progress("run", stage=tag, message=f"{tag}: finished earlier, read back")
-        return json.loads(row_path.read_text()), str(folder / "best.pt")
+        row = json.loads(row_path.read_text())
+        row.update({m: math.nan for m in METRICS if row.get(m) is None})  # JSON keeps NaN as null
+        return row, str(folder / "best.pt")
     if folder.exists():  # a model stopped halfway: begin it again
         import shutil
 

@@ -57,6 +57,8 @@ def evaluation_summary(result: dict) -> list[str]:
 
 def ablation_run_line(event) -> str:
     """One line per finished training run of an ablation."""
+    if event.result is None:  # finished by an earlier run, read back
+        return event.message
     m = event.result.last_metrics
     return f"{event.stage}: train acc {fmt(m.get('train_accuracy'))}, val acc {fmt(m.get('val_accuracy'))}"
 
