@@ -170,3 +170,36 @@ def test_lazy_frames_with_worker_processes_train_the_same(tiny_config, tmp_path)
     _, events = _events(fit(lazy))
     assert "load" not in {e.kind for e in events}  # nothing preloaded: workers read the files
     _same(_weights(tmp_path / "cached" / "last.pt"), _weights(tmp_path / "lazy" / "last.pt"))
+
+
+def test_the_warm_start_is_a_checkpoint_validation_may_keep(tiny_config, tmp_path, study):
+    """A joint stage that only hurts (a learning rate that wrecks it) falls back on epoch 0: the start itself."""
+    warm = run_to_end(fit(tiny_config.replace(variant="image", epochs=0, warm_start_epochs=2, out=str(tmp_path / "warm"),
+                                              val_subject="s3")))
+    hurt = run_to_end(fit(tiny_config.replace(variant="net4", epochs=2, warm_start_epochs=0, init_from=warm.best,
+                                              lr=50.0, out=str(tmp_path / "net4"), val_subject="s3")))
+    assert hurt.best_epoch == 0 and torch.load(hurt.best, weights_only=True)["epoch"] == 0
+    start, joint = torch.load(warm.best, weights_only=True)["model"], torch.load(hurt.best, weights_only=True)["model"]
+    assert all(torch.equal(v, joint[k]) for k, v in start.items() if k.startswith("encoder."))
+    width = start["head.0.weight"].shape[1]  # the image columns: the classifier's; pose/force columns: zero
+    assert torch.equal(joint["head.0.weight"][:, :width], start["head.0.weight"])
+    assert not joint["head.0.weight"][:, width:].any()
+    assert hurt.best_metrics["train_accuracy"] == pytest.approx(warm.best_metrics["train_accuracy"])
+    kept = run_to_end(fit(tiny_config.replace(variant="net4", epochs=2, warm_start_epochs=0, init_from=warm.best,
+                                              lr=50.0, start_candidate=False, out=str(tmp_path / "net4-no"),
+                                              val_subject="s3")))
+    assert kept.best_epoch >= 1  # without it, the wrecked epochs are all there is to choose from
+
+
+def test_the_image_only_model_goes_on_training_from_a_checkpoint(tiny_config, tmp_path):
+    """The ablation's equal budget: image-only continues from the warm start for the same epochs as Net1-Net4."""
+    warm = run_to_end(fit(tiny_config.replace(variant="image", epochs=0, warm_start_epochs=1, out=str(tmp_path / "warm"),
+                                              val_subject="s3")))
+    more = run_to_end(fit(tiny_config.replace(variant="image", epochs=2, warm_start_epochs=0, init_from=warm.best,
+                                              out=str(tmp_path / "more"), val_subject="s3", start_candidate=False)))
+    rows = (tmp_path / "more" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 and more.best_epoch in (1, 2)
+    ckpt = torch.load(more.last, weights_only=True)
+    assert ckpt["architecture"]["variant"] == "image" and ckpt["epoch"] == 2
+    with pytest.raises(ConfigError, match="continue an image-only checkpoint"):
+        tiny_config.replace(variant="image", epochs=2, warm_start_epochs=0).validated()
