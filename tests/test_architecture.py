@@ -3,7 +3,8 @@
 - no module outside usdemo.gui loads Qt: every core module is imported in a fresh interpreter;
 - every module inside usdemo.gui imports Qt or pyqtgraph itself (Qt-free code belongs in core);
 - usdemo.acquire imports nothing from usdemo.sim, not even lazily inside a function
-  (rigs are built above both, in usdemo/rig.py);
+  (rigs are built above both, in usdemo/rig.py), and usdemo.model nothing from usdemo.guide
+  (guidance stands on the model; what both need, such as the run's feasible-set file, is below);
 - no module is longer than 600 lines;
 - no two modules import each other, directly or round a longer circle (a lower floor
   never needs a higher one), at the top or inside a function;
@@ -24,9 +25,9 @@ QT_MODULES = ("PySide6", "pyqtgraph", "shiboken6")
 PACKAGE = Path(usdemo.__file__).parent
 MAX_LINES = 600
 TESTS = Path(__file__).resolve().parent
-# Circles still allowed. usdemo.model.train and .evaluate are being reworked on main
-# (issue 23 left them to that work); take this entry out when that untie lands.
-ALLOWED_CIRCLES = [{"usdemo.model.evaluate", "usdemo.model.train"}]
+# (lower package, the higher one it must never import, why)
+FLOORS = [("acquire", "sim", "rigs are built above both, in usdemo/rig.py"),
+          ("model", "guide", "guidance stands on the model; put what both need in usdemo.model")]
 
 
 def _core_modules():
@@ -91,11 +92,12 @@ def test_every_gui_module_is_a_view():
     assert qt_free == [], f"Qt-free modules in usdemo/gui (move them to core): {qt_free}"
 
 
-def test_acquire_imports_nothing_from_sim():
-    offending = {p.relative_to(PACKAGE).as_posix(): sorted(n for n in _imported(p) if n.startswith("usdemo.sim"))
-                 for p in _files("acquire")}
+@pytest.mark.parametrize(("lower", "higher", "why"), FLOORS, ids=[f"{a}-not-{b}" for a, b, _ in FLOORS])
+def test_a_lower_package_imports_nothing_from_a_higher_one(lower, higher, why):
+    offending = {p.relative_to(PACKAGE).as_posix(): sorted(n for n in _imported(p) if n.startswith(f"usdemo.{higher}"))
+                 for p in _files(lower)}
     offending = {k: v for k, v in offending.items() if v}
-    assert offending == {}, f"usdemo.acquire must not import usdemo.sim: {offending}"
+    assert offending == {}, f"usdemo.{lower} must not import usdemo.{higher} ({why}): {offending}"
 
 
 def test_the_import_check_sees_lazy_and_relative_imports():
@@ -201,7 +203,7 @@ def _circles(graph: dict[str, set[str]]) -> list[set[str]]:
 def test_no_import_circles():
     modules = {_module_name(p) for p in _files()}
     graph = {_module_name(p): _module_imports(p, modules) for p in _files()}
-    circles = [sorted(c) for c in _circles(graph) if c not in ALLOWED_CIRCLES]
+    circles = [sorted(c) for c in _circles(graph)]
     assert circles == [], f"modules that need each other (move what both need below them): {circles}"
 
 

@@ -25,6 +25,19 @@ def test_training_writes_sets_of_the_training_subjects_only(tiny_run):
     assert np.all(sets.pose[:, 0] >= 0)
 
 
+def test_guidance_reads_the_file_training_writes_with_the_models_own_format():
+    """The format lives in usdemo.model.guide_sets (training must not import the guide package);
+    guide.feasible hands on the same names, and evaluate still offers scored_report."""
+    import usdemo.guide.feasible as feasible
+    import usdemo.model.guide_sets as guide_sets
+    from usdemo.model.evaluate import scored_report
+    from usdemo.model.metrics import scored_report as in_metrics
+
+    for name in ("FILENAME", "FeasibleSet", "FeasibleSetError", "from_frames", "write_for_run"):
+        assert getattr(feasible, name) is getattr(guide_sets, name)
+    assert scored_report is in_metrics
+
+
 def test_a_run_without_sets_says_how_to_make_them(tiny_run, tmp_path):
     import shutil
 

@@ -8,26 +8,11 @@ from usdemo.model.checkpoint import load_model
 from usdemo.model.config import TrainConfig
 from usdemo.model.distributed import DistContext
 from usdemo.model.engine import StepSettings, default_workers, predict, select_device
-from usdemo.model.metrics import report
+from usdemo.model.metrics import scored_report
 from usdemo.model.progress import Progress
+from usdemo.model.train import prepare_data
 
-
-def scored_report(frames, rows, p_good, threshold: float = 0.5) -> dict:
-    """Metrics of predictions on ``rows``: against the training labels (the annotators'
-    merged votes, or the truth), against the phantom's truth where there is one
-    (``vs_truth``), and the share of the frames that look acceptable but are bad by
-    force that the model rejects (``force_only_bad``)."""
-    rows, p_good = np.asarray(rows), np.asarray(p_good, dtype=np.float64)
-    out = report(frames.label[rows], p_good, frames.subject[rows], threshold)
-    truth = frames.truth[rows]
-    known = truth >= 0
-    if known.any():
-        out["vs_truth"] = report(truth[known], p_good[known], None, threshold)
-        trap = frames.force_only_bad[rows]
-        out["force_only_bad"] = {"n": int(trap.sum()),
-                                 "rejected": float(np.mean(p_good[trap] < threshold)) if trap.any() else float("nan"),
-                                 "share_of_frames": float(trap.mean())}
-    return out
+__all__ = ["evaluate", "scored_report"]  # scored_report lives in metrics, below training and evaluation
 
 
 def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch_size: int = 64,
@@ -37,8 +22,6 @@ def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch
     accuracy, balanced_accuracy, roc_auc, f1, precision, recall, log_loss, ece,
     confusion, per_subject, plus ``leaky`` when evaluated subjects were trained on; with
     ``with_scores`` also ``scores`` (label, p_good, subject per frame) for curves."""
-    from usdemo.model.train import prepare_data
-
     model, ckpt = load_model(checkpoint)
     arch = ckpt["architecture"]
     cfg = TrainConfig(data=list(data), labels=labels, backbone=arch["backbone"], image_size=arch["image_size"],

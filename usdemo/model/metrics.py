@@ -74,6 +74,24 @@ def report(y_true, p_good, groups=None, threshold: float = 0.5) -> dict:
     return out
 
 
+def scored_report(frames, rows, p_good, threshold: float = 0.5) -> dict:
+    """Metrics of predictions on ``rows``: against the training labels (the annotators'
+    merged votes, or the truth), against the phantom's truth where there is one
+    (``vs_truth``), and the share of the frames that look acceptable but are bad by
+    force that the model rejects (``force_only_bad``)."""
+    rows, p_good = np.asarray(rows), np.asarray(p_good, dtype=np.float64)
+    out = report(frames.label[rows], p_good, frames.subject[rows], threshold)
+    truth = frames.truth[rows]
+    known = truth >= 0
+    if known.any():
+        out["vs_truth"] = report(truth[known], p_good[known], None, threshold)
+        trap = frames.force_only_bad[rows]
+        out["force_only_bad"] = {"n": int(trap.sum()),
+                                 "rejected": float(np.mean(p_good[trap] < threshold)) if trap.any() else float("nan"),
+                                 "share_of_frames": float(trap.mean())}
+    return out
+
+
 def jsonable(value):
     """NaN/inf -> None and numpy scalars -> Python, so the JSON is valid for strict parsers."""
     if isinstance(value, dict):

@@ -39,7 +39,8 @@ from usdemo.model.engine import (
     train_one_epoch,
 )
 from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload
-from usdemo.model.metrics import classification_metrics, jsonable
+from usdemo.model.guide_sets import write_for_run
+from usdemo.model.metrics import classification_metrics, jsonable, scored_report
 from usdemo.model.network import IMAGE_ONLY, build_model, load_pretrained_features
 from usdemo.model.progress import Progress
 from usdemo.model.splits import Split, make_split
@@ -299,8 +300,6 @@ def _start_stage(cfg, si, stage, variant, norm, warm_state, device, settings, re
 def _final_report(folder: _RunFolder, data, split, settings, cfg, device):
     """The chosen (best.pt) model scored on the validation set and, once, on the test
     set, by the main process alone. Returns (report, test scores)."""
-    from usdemo.model.evaluate import scored_report
-
     if folder.best is None or not (len(split.val) or len(split.test)):
         return {}, None
     final = model_from_checkpoint(load_checkpoint(folder.best), folder.best).to(device)
@@ -445,7 +444,6 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
         result_report, test_scores = ((yield from _final_report(folder, data, split, settings, cfg, device))
                                       if ctx.is_main else ({}, None))
         if ctx.is_main and cfg.out:  # guidance's feasible sets D_P, D_F: training subjects only
-            from usdemo.guide.feasible import write_for_run
             write_for_run(cfg.out, frames, split.train)
         ctx.barrier()
         if folder.best is None and cfg.out and (Path(cfg.out) / "best.pt").exists():
