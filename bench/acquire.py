@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import tempfile
 import threading
 import time
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _common import machine
 from usdemo.acquire.device import Device, DeviceInfo, Sample
 from usdemo.acquire.recorder import Recorder
 from usdemo.jobs import run_to_end
@@ -63,21 +63,6 @@ def _thread_cpu_s(native_id: int) -> float:
     with open(f"/proc/self/task/{native_id}/stat") as fh:
         fields = fh.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def machine(root: Path | None = None) -> dict:
-    """Where and when: the commit measured (of ``root``, by default this checkout), cores and the load average now."""
-    root = Path(root) if root is not None else Path(__file__).resolve().parents[1]
-    try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                check=True).stdout.strip()
-        # results files the benchmarks themselves write are not code: they do not make it dirty
-        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no",
-                                     "--", ".", ":!bench/results"], capture_output=True, text=True).stdout.strip())
-    except (OSError, subprocess.CalledProcessError):
-        commit, dirty = "unknown", True
-    return {"commit": commit, "dirty": dirty, "cores": os.cpu_count(), "loadavg": list(os.getloadavg()),
-            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
 def _pool_cpu_s() -> float:

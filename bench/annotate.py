@@ -65,8 +65,10 @@ def _code_root() -> Path:
     return root
 
 
+from _common import machine  # noqa: E402
+
 CODE = _code_root()
-sys.path.insert(0, str(CODE))
+sys.path.insert(0, str(CODE))  # before the checkout _common put first
 
 from PySide6.QtCore import QEvent, QEventLoop, QObject, Qt, QTimer  # noqa: E402
 from PySide6.QtGui import QKeyEvent  # noqa: E402
@@ -227,9 +229,6 @@ def main() -> int:
     app = QApplication.instance() or QApplication([])
     wake = QTimer()  # an event at least every 100 ms, so no wait for one can hang
     wake.start(100)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from acquire import machine
-
     report = {"bench": "annotate", "machine": machine(), "code": machine(CODE), "busy": args.busy, "runs": []}
     print(f"measuring the usdemo of {CODE} (commit {report['code']['commit'][:10]}"
           f"{', with uncommitted changes' if report['code']['dirty'] else ''})")

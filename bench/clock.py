@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+import _common  # noqa: F401  this checkout's usdemo first
 from usdemo.acquire.clock import ClockMapper, NaiveClock
 from usdemo.sim.devices.faults import Faults
 

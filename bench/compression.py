@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,9 +25,8 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from usdemo.recording import Recording, RecordingWriter  # noqa: E402
+import _common  # noqa: F401  this checkout's usdemo first
+from usdemo.recording import Recording, RecordingWriter
 
 FILTERS = ("none", "lzf", "gzip-1", "blosc-lz4", "blosc-lz4+bitshuffle", "blosc-zstd-1", "zstd-1", "lz4")
 SIZES = ((640, 480), (1920, 1080))

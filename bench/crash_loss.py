@@ -29,18 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
+from _common import git_commit
 from usdemo.errors import RecordingError
 from usdemo.recording import Recording
 
 STREAMS = ("video", "imu", "ft")
-
-
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _has_data(path: Path) -> bool:
@@ -130,7 +123,7 @@ def main(argv=None) -> int:
           f"on {os.cpu_count()} CPUs")
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "benchmark": "crash_loss", "git_commit": _git_commit(), "inputs": vars(args),
+            "benchmark": "crash_loss", "git_commit": git_commit()["commit"], "inputs": vars(args),
             "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "load_avg": os.getloadavg(),
                         "load_avg_per_trial": load_avg, "cpu_bound_beside": args.load},
             "summary": summary, "trials": rows,

@@ -32,15 +32,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # this checkout, whatever the venv was installed from
-
-from bench.guide_eval import git_commit  # noqa: E402
-from usdemo import __version__  # noqa: E402
-from usdemo.guide import Bound, FeasibleSet, FullForwardScorer, Guide, ModelScorer, make_sampler  # noqa: E402
-from usdemo.guide.phantom_env import PhantomEnv  # noqa: E402
-from usdemo.guide.scoring import image_tensor  # noqa: E402
-from usdemo.model.network import BACKBONES, build_model  # noqa: E402
+from _common import ROOT, git_commit
+from usdemo import __version__
+from usdemo.guide import Bound, FeasibleSet, FullForwardScorer, Guide, ModelScorer, make_sampler
+from usdemo.guide.phantom_env import PhantomEnv
+from usdemo.guide.scoring import image_tensor
+from usdemo.model.network import BACKBONES, build_model
 
 
 def _cpu(fn) -> float:
@@ -120,7 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    commit = git_commit()  # the code that runs: taken before anything else
+    commit = git_commit(("usdemo", "bench"))  # the code that runs: taken before anything else
     env = PhantomEnv(1, seed=0, frame_size=(240, 320), demo_seconds=60.0)
     results = []
     for backbone in args.backbones:

@@ -15,15 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from usdemo.jobs import run_to_end  # noqa: E402
+from _common import git_commit
+from usdemo.jobs import run_to_end
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -33,14 +31,6 @@ def _size(text: str) -> tuple[int, int]:
 
 def _bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.is_dir() else path.stat().st_size
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parents[1],
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> int:
@@ -101,7 +91,7 @@ def main() -> int:
               f"{r['frames_per_s_cpu']:12.0f} | {r['output_mib']:10.1f} |")
     if args.json:
         args.json.write_text(json.dumps({
-            "commit": _commit(), "inputs": {"seconds": args.seconds, "size": list(args.size), "repeats": args.repeats,
+            "commit": git_commit()["commit"], "inputs": {"seconds": args.seconds, "size": list(args.size), "repeats": args.repeats,
                                             "frames": n_frames, "samples": samples, "source": "usdemo.sim phantom, subject 1, seed 0"},
             "python": sys.version.split()[0], "rows": rows}, indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")

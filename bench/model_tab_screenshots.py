@@ -16,7 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT, git_commit
+
 sys.path.insert(0, str(ROOT / "tests" / "gui" / "model"))
 
 
@@ -45,7 +46,7 @@ def main() -> int:
         shots[tab] = str(Path(args.out) / name)
         subprocess.run([sys.executable, "-m", "usdemo", "gui", "--study", str(study.root), "--tab", tab,
                         "--screenshot", shots[tab], "--wait", "1"], check=True)
-    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()["commit"]
     made = {"commit": commit, "study": str(study.root), "config": cfg.to_dict(), "report": result.report, "screenshots": shots}
     print(f"{'what':<28}value")
     print(f"{'validation accuracy':<28}{result.report.get('accuracy', float('nan')):.3f}")

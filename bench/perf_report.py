@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT
+
 START, END = "<!-- perf-report:start -->", "<!-- perf-report:end -->"
 TARGET_P99_MS = 0.5
 ANNOTATE_GOAL_MS = {"640x480": 8.0, "1920x1080": 16.0}
@@ -32,10 +33,7 @@ def default_decoder() -> str:
     """The decoder of the Annotate tab as the application opens it (read from the code, not assumed)."""
     import inspect
     import os
-    import sys
-
     os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-    sys.path.insert(0, str(ROOT))
     from usdemo.gui.annotate.tab import AnnotateTab
 
     return inspect.signature(AnnotateTab.__init__).parameters["decoder"].default

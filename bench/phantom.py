@@ -21,6 +21,7 @@ import time  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+import _common  # noqa: F401, E402  this checkout's usdemo first
 from usdemo.sim import Phantom, demonstrate, make_subjects  # noqa: E402
 from usdemo.sim.quality import quality_terms  # noqa: E402
 

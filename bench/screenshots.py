@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from _common import ROOT, commit_label
 
 
 def _usdemo(args: list[str], log: list) -> str:
@@ -34,15 +34,6 @@ def _usdemo(args: list[str], log: list) -> str:
     if done.returncode != 0:
         raise SystemExit(f"screenshots: `usdemo {' '.join(args)}` failed ({done.returncode}): {done.stderr.strip()[-400:]}")
     return done.stdout
-
-
-def _commit() -> str:
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-        return head + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def build_studies(work: Path, log: list) -> dict[str, Path]:
@@ -142,7 +133,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "img", help="folder for the PNGs (default docs/img)")
     parser.add_argument("--keep-study", type=Path, help="build the studies here and keep them (default: a temporary folder)")
     args = parser.parse_args()
-    commit = _commit()  # before the pictures are rewritten (they are tracked files)
+    commit = commit_label()  # before the pictures are rewritten (they are tracked files)
     args.out.mkdir(parents=True, exist_ok=True)
     log: list = []
     work = args.keep_study or Path(tempfile.mkdtemp(prefix="usdemo-shots-"))

@@ -16,24 +16,16 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from _common import git_commit
 from usdemo.acquire.recorder import Recorder
 from usdemo.acquire.rig import simulated_config
 from usdemo.rig import build_rig
 from usdemo.acquire.temporal import calibrate_recording
-
-
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main(argv=None) -> int:
@@ -65,7 +57,7 @@ def main(argv=None) -> int:
           f"lowest correlation {summary['correlation_min']:.3f} over {args.trials} trials")
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "benchmark": "temporal", "git_commit": _git_commit(), "inputs": vars(args),
+            "benchmark": "temporal", "git_commit": git_commit()["commit"], "inputs": vars(args),
             "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
             "summary": summary, "trials": rows}, indent=2))
         print(f"wrote {args.json}")

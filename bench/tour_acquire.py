@@ -17,21 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def commit() -> str:
-    try:
-        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, cwd=ROOT,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+from _common import ROOT, commit_label
 
 
 def main() -> int:
@@ -40,7 +31,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="write what each view showed here")
     parser.add_argument("--record-s", type=float, default=6.0, help="length of the recording (default 6 s)")
     args = parser.parse_args()
-    source = commit()  # before the pictures are written over
+    source = commit_label()  # before the pictures are written over
     if os.environ.get("QT_QPA_PLATFORM", "xcb") != "xcb" or not os.environ.get("DISPLAY"):
         print("run this under an X server (e.g. xvfb-run); it shows a real window", file=sys.stderr)
         return 2

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import _common  # noqa: F401  this checkout's usdemo first
 from usdemo.model import TrainConfig, build_model, collect_frames
 from usdemo.model.engine import make_loader
 from usdemo.model.frames import FrameStore, QualityDataset, augment_batch, preload, to_unit_float
