@@ -55,6 +55,29 @@ def test_mcap_carries_labels_and_metadata(labelled, tmp_path):
     assert json.loads(text) == {"frame": 4, "merged": None, "annotators": {"ann": 1}}
 
 
+def test_mcap_stores_no_part_of_the_recordings_file_name_or_path(recording, tmp_path):
+    """A file (and its folder) named after the patient must not travel into the export."""
+    import shutil
+
+    from mcap.reader import make_reader
+
+    folder = tmp_path / "Smith_John_MRN4417"
+    folder.mkdir()
+    named = folder / "Doe^Jane_X123_19700101.h5"
+    shutil.copy(recording, named)
+    out = tmp_path / "export.mcap"
+    run_to_end(export_mcap(named, out))
+    data = out.read_bytes()
+    parts = ["Smith_John_MRN4417", "Smith", "MRN4417", "Doe^Jane_X123_19700101", "Doe^Jane", "X123", "19700101",
+             str(named), str(folder)]
+    assert [p for p in parts if p.encode() in data] == []
+    with open(out, "rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    with Recording.open(named) as rec:
+        assert meta["usdemo"]["session_id"] == str(rec.session_id) != ""
+    assert "recording" not in meta["usdemo"]
+
+
 @pytest.mark.parametrize("name, kw", [("scan.igs.mha", {}), ("scan.igs.nrrd", {"compress": True}),
                                       ("packed.igs.mha", {"compress": True})])
 def test_plus_round_trip_gives_the_same_poses_and_times(recording, tmp_path, name, kw):

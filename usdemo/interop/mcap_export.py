@@ -16,7 +16,7 @@ time on the recording clock in UTC, ``t0_utc_ns + t_ns``):
 
 Message definitions come from rosbags' ROS 2 Humble typestore; ``mcap-ros2-support``
 encodes them as CDR; only the schemas of topics the file has are registered. A metadata
-record ``usdemo`` names the session and subject.
+record ``usdemo`` names the session and subject (never the file: its name may be the patient's).
 """
 
 from __future__ import annotations
@@ -128,9 +128,11 @@ def export_mcap(recording, out, *, images: str = "png", jpeg_quality: int = 90, 
                 # Only what the file uses: a reader lists every registered schema as if it had data.
                 schemas = {key: writer.register_msgdef(_TYPES[key], typestore.generate_msgdef(_TYPES[key], ros_version=2)[0])
                            for key in used}
+                # No file name or path: a file named after the patient would carry the name along;
+                # the session id says which recording this is.
                 writer.add_metadata("usdemo", {
                     "session_id": str(rec.session_id), "subject": str(rec.subject), "t0_utc_ns": str(t0),
-                    "recording": Path(recording).name, "software": f"usdemo {usdemo.__version__}"})
+                    "software": f"usdemo {usdemo.__version__}"})
                 image_topic = TOPICS["image"] if images == "raw" else TOPICS["image"] + "/compressed"
                 image_schema = schemas["raw" if images == "raw" else "compressed"]
                 block_start, block = -1, None
