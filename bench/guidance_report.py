@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT  # noqa: E402
 BEGIN, END = "<!-- guidance:begin (bench/guidance_report.py) -->", "<!-- guidance:end -->"
 
 

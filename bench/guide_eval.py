@@ -24,16 +24,13 @@ import argparse
 import hashlib
 import json
 import platform
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # this checkout, whatever the venv was installed from
+from _common import ROOT, git_commit  # noqa: E402  (this checkout's usdemo first on sys.path)
 
 from usdemo import __version__  # noqa: E402
 from usdemo.guide.closed_loop import EvalConfig, guide_eval, summarize  # noqa: E402
@@ -43,14 +40,6 @@ from usdemo.sim.version import phantom_version  # noqa: E402
 
 QUICK = {"starts_per_subject": 3, "steps": 3, "samplers": ["paper:100", "cem:100"], "reach_n": 400, "frame_size": (48, 48),
          "variants": ["net4"], "demo_seconds": 40.0}
-
-
-def git_commit() -> dict:
-    def run(*args):
-        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-
-    return {"commit": run("rev-parse", "HEAD"), "dirty": bool(run("status", "--porcelain", "--untracked-files=no", "--",
-                                                                   "usdemo", "bench"))}
 
 
 def subject_number(pseudonym: str) -> int:
@@ -174,7 +163,7 @@ def main(argv=None) -> int:
             setattr(args, k, v)
     args.work = args.work or args.ablation / "guide-eval"
     torch.set_num_threads(args.threads)
-    commit = git_commit()  # the code that runs: taken before anything else
+    commit = git_commit(("usdemo", "bench"))  # the code that runs: taken before anything else
     t_start = time.perf_counter()
     folds = folds_of(args.ablation, list(args.variants))
     results = [run_fold(args, fold) for fold in folds]

@@ -33,8 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # this checkout's usdemo, whatever is installed
+from _common import ROOT, git_commit  # noqa: E402  (this checkout's usdemo first on sys.path)
 
 from usdemo import __version__  # noqa: E402
 from usdemo.jobs import run_to_end  # noqa: E402
@@ -42,14 +41,6 @@ from usdemo.model import TrainConfig, ablate, collect_frames  # noqa: E402
 from usdemo.model.metrics import jsonable  # noqa: E402
 from usdemo.sim.study import simulate_study  # noqa: E402
 from usdemo.sim.version import phantom_version  # noqa: E402
-
-
-def git_commit() -> dict:
-    def git(*args):
-        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-
-    dirty = git("status", "--porcelain", "--", "usdemo", "bench")
-    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(dirty)}
 
 
 def study_folder(cache: Path, sim_args: dict) -> Path:
@@ -96,6 +87,7 @@ def study_facts(folder: Path) -> dict:
     return out
 
 
+CODE = ("usdemo", "bench")  # what "dirty" is judged on: the code, not the docs this run rewrites
 QUICK = {"subjects": 4, "seconds": 6.0, "video_fps": 4.0, "size": (48, 48), "folds": 2, "seeds": 2, "epochs": 1,
          "warm_start_epochs": 1, "variants": ["net4"], "image_size": 32, "bootstrap": 100}
 
@@ -131,6 +123,11 @@ def parse(argv=None):
         for k, v in QUICK.items():
             setattr(args, k, v)
     return args
+
+
+def simulation_arguments(args) -> dict:
+    return {"subjects": args.subjects, "seconds": args.seconds, "annotators": args.annotators, "seed": args.seed,
+            "size": tuple(args.size), "video_fps": args.video_fps}
 
 
 def train_config(args, folder: Path, out: Path) -> TrainConfig:
@@ -218,8 +215,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
     timings = {}
-    sim_args = {"subjects": args.subjects, "seconds": args.seconds, "annotators": args.annotators, "seed": args.seed,
-                "size": tuple(args.size), "video_fps": args.video_fps}
+    sim_args = simulation_arguments(args)
     folder = study_folder(args.cache, sim_args)
     if args.part is None:
         timings["simulate_s"] = round(simulate(folder, sim_args), 1)
@@ -230,7 +226,7 @@ def main(argv=None) -> int:
         result = run_ablation(args, cfg, start, part=(k, n))
         return 0 if result is not None and not result.stopped else 1
     out.mkdir(parents=True, exist_ok=True)
-    commits = record_commit(out, git_commit())
+    commits = record_commit(out, git_commit(CODE))
     t0 = time.perf_counter()
     if args.jobs > 1:
         parallel_parts(args, args.jobs)
@@ -254,7 +250,7 @@ def main(argv=None) -> int:
     command = "PYTHONPATH=. .venv/bin/python bench/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
     doc = {
         "generator": "bench/results.py",
-        **git_commit(),
+        **git_commit(CODE),
         "trained_by_commits": commits,
         "phantom_version": phantom_version(),
         "usdemo_version": __version__,
@@ -289,6 +285,8 @@ def main(argv=None) -> int:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     print(result.table)
+    print("time: " + ", ".join(f"{k[:-2]} {v / 60:.1f} min" for k, v in timings.items())
+          + f"; the models' own training times add up to {trained_s / 60:.1f} min")
     print(f"wrote {args.json} ({doc['elapsed_s'] / 60:.1f} min)")
     if not args.no_doc:
         from results_doc import render

@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from _common import ROOT  # noqa: E402  (this checkout's usdemo first on sys.path)
 
 from usdemo.model.ablation import MODEL_INPUTS, MODEL_TITLES, PAPER  # noqa: E402
 

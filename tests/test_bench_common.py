@@ -7,7 +7,7 @@ from pathlib import Path
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 # converted with the work on main (issue 23); take them out when that lands
-NOT_YET = {"results.py", "results_doc.py", "guide_eval.py", "guidance_report.py"}
+NOT_YET: set[str] = set()
 
 
 def _common():
