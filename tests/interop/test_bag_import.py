@@ -211,3 +211,24 @@ def test_no_time_is_before_zero_when_an_imu_sample_is_stamped_before_anything_ar
             assert stream.t_ns.min() >= 0 and stream.recv_ns.min() >= 0, name
         assert rec.stream("imu").t_ns[0] == 0 and rec.stream("video").t_ns[0] == 3 * ms
         assert min(e.t_ns for e in rec.events) >= 0
+
+
+@pytest.mark.parametrize("ros1", [True, False])
+def test_no_part_of_the_bag_path_reaches_the_recording(tmp_path, ros1):
+    """A bag (file or ROS 2 folder) named after a patient: the .h5 keeps its SHA-256, never its name."""
+    ms = 1_000_000
+    types = T1 if ros1 else T2
+    msgs = [("/img", IMG, BASE_NS + i * 33 * ms + RECV_DELAY, image_msg(types, ros1, BASE_NS + i * 33 * ms, i, _rgb(i), "rgb8"))
+            for i in range(3)]
+    folder = tmp_path / "MRN-4417_Smith"
+    folder.mkdir()
+    bag = write_bag(folder / ("Doe^Jane_X123_19700101" + (".bag" if ros1 else "")), ros1, msgs)
+    out = tmp_path / "scan.h5"
+    run_to_end(import_bag(bag, out, video_topic="/img", subject="S07"))
+    from usdemo.interop.provenance import source_sha256
+
+    raw = out.read_bytes()
+    for part in ("Doe", "Jane", "X123", "19700101", "MRN-4417", "4417", "Smith"):
+        assert part.encode() not in raw, part
+    with Recording.open(out) as rec:
+        assert rec.attrs["imported_from"].endswith(source_sha256(bag))

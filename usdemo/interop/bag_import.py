@@ -23,6 +23,7 @@ import numpy as np
 
 from usdemo.errors import RecordingError
 from usdemo.interop import ros_messages as rm
+from usdemo.interop.provenance import source_sha256
 from usdemo.interop.ros_messages import InteropError
 from usdemo.jobs import Job, Progress, should_stop
 
@@ -212,15 +213,16 @@ def import_bag(bag, out, *, video_topic: str, imu_topic: str | None = None, ft_t
         t0 = min(min(st.t) for st in scan.values() if st.t)
         t0 = min([t0] + [v for v in first.values() if v is not None])
         ros1 = not reader.is2
+        sha = source_sha256(bag)
         specs = {}
         for s in conns:
             rate = (counts[s] - 1) / ((last[s] - first[s]) * 1e-9) if counts[s] > 1 and last[s] > first[s] else 0.0
             attrs = {"ros_topic": topic_of[s], "ros_type": conns[s][0].msgtype}
             if s == "video" and max16:
                 attrs["scaled_16bit"] = f"16-bit frames multiplied by 255/{max16} into 8 bits"
-            specs[s] = {"source": f"rosbag:{Path(bag).name}:{topic_of[s]}", "nominal_rate_hz": round(rate, 3),
+            specs[s] = {"source": f"rosbag sha256:{sha}:{topic_of[s]}", "nominal_rate_hz": round(rate, 3),
                         "has_recv": True, "has_seq": ros1, "attrs": attrs}
-        source = f"ROS {'1' if ros1 else '2'} bag {Path(bag).name}"
+        source = f"ROS {'1' if ros1 else '2'} bag, sha256 {sha}"  # no part of its path: a bag may be named after a patient
         writer = RecordingWriter(
             out, subject=subject, operator=operator, notes=notes, frame_shape=frame0.shape[:2], streams=specs,
             compression=compression, t0_utc_ns=t0,

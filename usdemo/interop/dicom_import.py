@@ -17,13 +17,13 @@ it), so a researcher can tell how the frames were made.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 from pathlib import Path
 
 import numpy as np
 
 from usdemo.errors import RecordingError
+from usdemo.interop.provenance import file_sha256  # noqa: F401  (re-exported: usdemo.interop.dicom_import.file_sha256)
 from usdemo.interop.ros_messages import InteropError
 from usdemo.jobs import Job, Progress, should_stop
 
@@ -74,15 +74,6 @@ def _first_line(exc: BaseException) -> str:
 
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     return re.sub(r"\s*\(?[Uu]se force=True.*$", "", text) or type(exc).__name__
-
-
-def file_sha256(path: Path) -> str:
-    """The hex SHA-256 of a file's bytes: provenance that names nothing."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def frame_times_ns(ds, n: int, fps: float | None, path: Path) -> tuple[np.ndarray, str]:
