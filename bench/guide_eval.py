@@ -156,6 +156,8 @@ def main(argv=None) -> int:
                     help="length of the demonstration whose good views the starts spoil, per subject")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", nargs="+", metavar="RUN", default=None,
+                    help="evaluate only these folds (run-NN) into the cache and stop: a second process can share the work")
     ap.add_argument("--quick", action="store_true", help="a CI-sized run: " + ", ".join(f"{k} {v}" for k, v in QUICK.items()))
     args = ap.parse_args(argv)
     if args.quick:
@@ -166,6 +168,15 @@ def main(argv=None) -> int:
     commit = git_commit(("usdemo", "bench"))  # the code that runs: taken before anything else
     t_start = time.perf_counter()
     folds = folds_of(args.ablation, list(args.variants))
+    if args.only:
+        unknown = sorted(set(args.only) - {f["run"] for f in folds})
+        if unknown:
+            raise SystemExit(f"{args.ablation} has no fold {', '.join(unknown)}")
+        for fold in reversed(folds):  # from the end: a process running every fold meets it in the middle
+            if fold["run"] in args.only:
+                run_fold(args, fold)
+        print(f"cached {', '.join(args.only)} in {args.work}; run without --only to merge every fold")
+        return 0
     results = [run_fold(args, fold) for fold in folds]
     ablation_doc = {}
     commits_file = args.ablation / "COMMITS"
