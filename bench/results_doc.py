@@ -305,12 +305,14 @@ def targets(doc, models) -> list[str]:
     lines = ["", "## Read against the ceiling", ""]
     if ceil:
         gain = next((x for x in ceil["comparisons"]["balanced_accuracy"] if x["a"] == "image truth + wrench"), None)
-        top = float(np.nanmean(_subject_values(ceil["per_subject"], "image truth + wrench", "balanced_accuracy")))
+        tops = {n: float(np.nanmean(_subject_values(ceil["per_subject"], n, "balanced_accuracy")))
+                for n in CEILING if n in ceil["per_subject"]}
+        top_name = max(tops, key=tops.get)
         best = max(models, key=lambda m: np.nanmean(_subject_values(table, m, "balanced_accuracy")))
         best_v = float(np.nanmean(_subject_values(table, best, "balanced_accuracy")))
-        lines.append(f"- The best model here, {_title(best)}, reaches {best_v:.3f} balanced accuracy against the votes; a "
-                     f"perfect image reader with the wrench reaches {top:.3f}, so {100 * (top - best_v):.1f} points are "
-                     "left to the image model and the force branch together.")
+        lines.append(f"- The best model here, {_title(best)}, reaches {best_v:.3f} balanced accuracy against the votes; the "
+                     f"best of the ceiling's predictors ({top_name}) reaches {tops[top_name]:.3f}, so "
+                     f"{100 * (tops[top_name] - best_v):.1f} points are left to the image model and the force branch together.")
         if gain is not None:
             lo, hi = gain["ci95"]
             lines.append(f"- What force can add on this phantom: {_pts(gain['mean'])} points of balanced accuracy against "
