@@ -1,7 +1,8 @@
 """The checkpoint: one dict, loaded only with ``torch.load(weights_only=True)``.
 
 ``{format, format_version, software_version, model, optimizer, scaler, epoch, stage,
-variant, config, normalization, architecture, split, data_fingerprint, best, metrics}``:
+variant, config, normalization, architecture, split, data_fingerprint, best, metrics}``, and in
+best.pt ``sensitivity`` (usdemo.model.sensitivity's figure, added when training ends):
 tensors, plain containers, strings and numbers only, so the restricted unpickler loads
 it and a file that needs arbitrary code (a pickled custom class) is refused.
 """

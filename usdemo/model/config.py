@@ -22,6 +22,11 @@ class TrainConfig:
     warm_start_epochs: int | None = None  # image-only stage; None: same as epochs
     batch_size: int = 20  # per process (torchrun convention)
     lr: float = 1e-3
+    # The pose/force MLP(s) and the head train at lr * branch_lr_scale (the encoder at lr), and the
+    # head's pose/force columns start as that layer's default init * branch_init (0: zeros, the old
+    # scheme, under which the branch never trained; docs/model.md "The pose/force branch").
+    branch_lr_scale: float = 10.0
+    branch_init: float = 0.1
     momentum: float = 0.9  # the paper says SGD without a momentum value; 0.9 is VGG's own
     weight_decay: float = 0.0
     dropout: float = 0.5
@@ -74,6 +79,8 @@ class TrainConfig:
             (self.epochs + self.warm_epochs > 0, "nothing to train: epochs and warm_start_epochs are both 0"),
             (self.batch_size >= 1, f"batch size must be >= 1, got {self.batch_size}"),
             (self.lr > 0, f"learning rate must be > 0, got {self.lr}"),
+            (self.branch_lr_scale > 0, f"branch_lr_scale must be > 0, got {self.branch_lr_scale}"),
+            (self.branch_init >= 0, f"branch_init must be >= 0, got {self.branch_init}"),
             (0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1), got {self.dropout}"),
             (self.num_workers is None or self.num_workers >= 0, f"num_workers must be >= 0, got {self.num_workers}"),
             (self.input_size % 32 == 0 and self.input_size >= 32, f"image size must be a multiple of 32 (VGG pools 5 times), got {self.input_size}"),
@@ -95,6 +102,8 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in dataclasses.fields(cls)}
+        if "branch_lr_scale" not in d:  # saved before the branch had its own rate: it was trained with one
+            d = {**d, "branch_lr_scale": 1.0, "branch_init": 0.0}
         return cls(**{k: v for k, v in d.items() if k in names})
 
     def replace(self, **changes) -> TrainConfig:

@@ -32,6 +32,10 @@ def training_summary(result) -> list[str]:
     if result.best:
         lines.append(f"best epoch {result.best_epoch}: val balanced accuracy {fmt(result.best_metrics.get('val_balanced_accuracy'))}"
                      f" -> {result.best}")
+    if getattr(result, "sensitivity", None):
+        from usdemo.model.sensitivity import describe
+
+        lines.append(describe(result.sensitivity))
     lines.append(f"run folder: {result.out}")
     return lines
 

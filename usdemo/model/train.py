@@ -38,11 +38,12 @@ from usdemo.model.engine import (
     set_cpu_threads,
     train_one_epoch,
 )
-from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload
+from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload, to_unit_float
 from usdemo.model.guide_sets import write_for_run
 from usdemo.model.metrics import classification_metrics, jsonable, scored_report
 from usdemo.model.network import IMAGE_ONLY, build_model, load_pretrained_features
 from usdemo.model.progress import Progress
+from usdemo.model.sensitivity import pose_force_sensitivity
 from usdemo.model.splits import Split, make_split
 
 CSV_FIELDS = (
@@ -80,6 +81,7 @@ class FitResult:
     last_metrics: dict = dataclasses.field(default_factory=dict)
     test_report: dict = dataclasses.field(default_factory=dict)  # the held-out test subjects, scored once
     test_scores: tuple | None = None  # (rows, p_good) of the test set
+    sensitivity: dict = dataclasses.field(default_factory=dict)  # usdemo.model.sensitivity's figure of best.pt
 
 
 def prepare_data(cfg: TrainConfig, frames: LabelledFrames | None = None, opener=None):
@@ -143,14 +145,17 @@ def _stages(cfg: TrainConfig) -> list[tuple[str, str, int]]:
     return stages
 
 
-def _warm_start(model, classifier_state: dict, source: str) -> None:
+def _warm_start(model, classifier_state: dict, source: str, branch_init: float = 0.0) -> None:
     """Start the joint model as the image-only classifier it follows.
 
     The encoder is copied; so is the classifier's head, into the image columns of the
-    joint head's first layer, with zeros in the pose/force columns. The joint model
-    thus begins by predicting exactly what the classifier predicts, and training only
-    has to learn what pose and force add (a fresh head would first have to relearn
-    the image's contribution, which at lr 1e-3 costs several epochs).
+    joint head's first layer. The pose/force columns keep that layer's own default
+    initialization scaled by ``branch_init``: small, so the joint model begins by
+    predicting almost what the classifier predicts, but not zero. With zero columns no
+    gradient reaches the pose/force MLP (its output is multiplied by them) and the
+    columns themselves grow only as fast as the classifier's small residual error
+    allows: at lr 1e-3 to 1e-2 the branch stayed at zero (docs/model.md). ``branch_init``
+    0 gives the old exact copy.
     """
     sub = {k[len("encoder."):]: v for k, v in classifier_state.items() if k.startswith("encoder.")}
     try:
@@ -163,23 +168,39 @@ def _warm_start(model, classifier_state: dict, source: str) -> None:
         return  # an encoder-only source: the head starts fresh
     with torch.no_grad():
         first = model.head[0]
-        first.weight.zero_()
+        first.weight[:, w0.shape[1]:] *= float(branch_init)
         first.weight[:, : w0.shape[1]] = w0
         first.bias.copy_(b0)
         model.head[3].weight.copy_(w3)
         model.head[3].bias.copy_(b3)
 
 
+def make_optimizer(model, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """SGD; a model with a pose/force branch gets two parameter groups: the image encoder
+    at ``lr``, the pose/force MLP(s) and the head at ``lr * branch_lr_scale``.
+
+    The groups (and their rates) are in the optimizer's state dict, so a resume restores them.
+    """
+    kwargs = {"momentum": cfg.momentum, "weight_decay": cfg.weight_decay}
+    if model.variant == IMAGE_ONLY or cfg.branch_lr_scale == 1.0:
+        return torch.optim.SGD(model.parameters(), lr=cfg.lr, **kwargs)
+    encoder = [p for n, p in model.named_parameters() if n.startswith("encoder.")]
+    branch = [p for n, p in model.named_parameters() if not n.startswith("encoder.")]
+    return torch.optim.SGD([{"params": encoder, "lr": cfg.lr, "name": "encoder"},
+                            {"params": branch, "lr": cfg.lr * cfg.branch_lr_scale, "name": "branch"}],
+                           lr=cfg.lr, **kwargs)
+
+
 def _build_stage_model(cfg, stage, variant, stage_index, norm, warm_state, device):
     torch.manual_seed(_seed(cfg.seed, stage_index, -1))
     model = build_model(variant, cfg.backbone, cfg.dropout, norm, cfg.input_size)
     if stage == "joint" and warm_state is not None:
-        _warm_start(model, warm_state, "the warm-start classifier")
+        _warm_start(model, warm_state, "the warm-start classifier", cfg.branch_init)
     elif stage == "joint" and cfg.init_from:
         init = load_checkpoint(cfg.init_from)
         if init["architecture"]["backbone"] != cfg.backbone:
             raise ConfigError(f"{cfg.init_from} has a {init['architecture']['backbone']} encoder, not {cfg.backbone}")
-        _warm_start(model, init["model"], cfg.init_from)
+        _warm_start(model, init["model"], cfg.init_from, cfg.branch_init)
     elif cfg.pretrained:
         path = Path(cfg.pretrained)
         if not path.is_file():
@@ -288,7 +309,7 @@ def _start_stage(cfg, si, stage, variant, norm, warm_state, device, settings, re
     model = _build_stage_model(cfg, stage, variant, si, norm, warm_state, device)
     if settings.channels_last:
         model = model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer(model, cfg)
     if resume_ckpt is not None:
         model.load_state_dict(resume_ckpt["model"])
         optimizer.load_state_dict(resume_ckpt["optimizer"])
@@ -314,6 +335,32 @@ def _final_report(folder: _RunFolder, data, split, settings, cfg, device):
     result["leaky"] = split.leaky
     folder.write_report(result)
     return result, test_scores
+
+
+def _record_sensitivity(folder: _RunFolder, data: PreparedData, split: Split, cfg: TrainConfig, device,
+                        report: dict, max_frames: int = 2000) -> dict:
+    """The chosen model's pose/force sensitivity (usdemo.model.sensitivity) on the validation
+    frames (the training frames when there are none), kept in best.pt and report.json."""
+    if folder.best is None:
+        return {}
+    ckpt = load_checkpoint(folder.best)
+    if ckpt["architecture"]["variant"] == IMAGE_ONLY:
+        return {}
+    on, rows = ("validation frames", split.val) if len(split.val) else ("training frames", split.train)
+    rows = np.asarray(rows)
+    if len(rows) > max_frames:  # evenly spaced: every recording keeps its share
+        rows = rows[np.linspace(0, len(rows) - 1, max_frames).round().astype(np.int64)]
+    model = model_from_checkpoint(ckpt, folder.best).to(device)
+    dataset = data.dataset(rows)
+    f = data.frames
+    figure = pose_force_sensitivity(model, lambda r: to_unit_float(dataset.__getitems__(r)[0]),
+                                    f.pose[rows], f.wrench[rows], seed=cfg.seed)
+    figure["on"] = on
+    ckpt["sensitivity"] = figure
+    save_checkpoint(folder.best, {k: v for k, v in ckpt.items() if k not in ("format", "format_version")})
+    report["sensitivity"] = figure
+    folder.write_report(report)
+    return figure
 
 
 def _checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, variant, stage, epoch, global_epoch,
@@ -443,6 +490,7 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 warm_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         result_report, test_scores = ((yield from _final_report(folder, data, split, settings, cfg, device))
                                       if ctx.is_main else ({}, None))
+        figure = _record_sensitivity(folder, data, split, cfg, device, result_report) if ctx.is_main else {}
         if ctx.is_main and cfg.out:  # guidance's feasible sets D_P, D_F: training subjects only
             write_for_run(cfg.out, frames, split.train)
         ctx.barrier()
@@ -450,7 +498,7 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
             folder.best = str(Path(cfg.out) / "best.pt")  # written by rank 0
         result = FitResult(cfg.out, folder.best, folder.last, int(best["global_epoch"]) if best else -1,
                            best or {}, result_report, split_info, last_metrics=last_row,
-                           test_report=result_report.get("test", {}), test_scores=test_scores)
+                           test_report=result_report.get("test", {}), test_scores=test_scores, sensitivity=figure)
         yield Progress("done", message="training finished", metrics=best or {}, result=result)
         return result
     finally:
