@@ -16,14 +16,16 @@ from usdemo.recording import RecordingWriter
 FRAME_PERIOD_NS = 33_333_333
 
 
-def synthetic_scan(n_frames: int, shape=(40, 48), seed: int = 0, good=None):
+def synthetic_scan(n_frames: int, shape=(40, 48), seed: int = 0, good=None, blind: bool = False):
+    """``blind``: the images carry no information (every frame the same kind of noise with
+    the target at a random place): good and bad differ only in pose and force."""
     rng = np.random.default_rng(seed)
     good = rng.random(n_frames) < 0.45 if good is None else np.asarray(good, dtype=bool)
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w]
     frames = rng.integers(0, 40, size=(n_frames, h, w, 3)).astype(np.float64)
     for i in range(n_frames):
-        cy, cx = (h / 2, w / 2) if good[i] else (rng.uniform(0, h), rng.uniform(0, w / 4))
+        cy, cx = (h / 2, w / 2) if good[i] and not blind else (rng.uniform(0, h), rng.uniform(0, w / 4))
         frames[i] += (np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / 30.0) * 200)[..., None]
     frames = np.clip(frames, 0, 255).astype(np.uint8)
     tilt = np.where(good, 0.05, 0.4) + rng.normal(0, 0.03, n_frames)
@@ -34,10 +36,10 @@ def synthetic_scan(n_frames: int, shape=(40, 48), seed: int = 0, good=None):
 
 
 def write_recording(path: Path, subject: str, n_frames: int = 40, shape=(40, 48), seed: int = 0,
-                    imu_gap: tuple[int, int] | None = None) -> Path:
+                    imu_gap: tuple[int, int] | None = None, blind: bool = False) -> Path:
     """``imu_gap=(a, b)``: no IMU samples while frames a..b-1 were taken (those frames
     have no valid pose, as with an IMU unplugged for a moment)."""
-    frames, quat, wrench, label = synthetic_scan(n_frames, shape, seed)
+    frames, quat, wrench, label = synthetic_scan(n_frames, shape, seed, blind=blind)
     t_video = np.arange(n_frames, dtype=np.int64) * FRAME_PERIOD_NS + 10_000_000
     # Pose and force at 200 Hz from before the first frame to after the last, held
     # piecewise constant per frame (what the frame saw), in both quaternion signs.
@@ -57,10 +59,11 @@ def write_recording(path: Path, subject: str, n_frames: int = 40, shape=(40, 48)
     return path
 
 
-def write_study(folder: Path, subjects=("s1", "s2", "s3"), n_frames: int = 40, shape=(40, 48)) -> list[str]:
+def write_study(folder: Path, subjects=("s1", "s2", "s3"), n_frames: int = 40, shape=(40, 48),
+                blind: bool = False) -> list[str]:
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for k, subject in enumerate(subjects):
         paths.append(str(write_recording(folder / f"{subject}.h5", subject, n_frames, shape, seed=k,
-                                         imu_gap=(n_frames - 10, n_frames - 6))))
+                                         imu_gap=(n_frames - 10, n_frames - 6), blind=blind)))
     return paths

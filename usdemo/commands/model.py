@@ -35,6 +35,10 @@ def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> Non
     p.add_argument("--warm-start-epochs", type=_number(int, 0), metavar="N", help="epochs of the image-only warm start (default: as --epochs)")
     p.add_argument("--batch-size", type=_number(int, 1), metavar="N", help="batch size per process (default 20)")
     p.add_argument("--lr", type=_number(float, 1e-12), metavar="X", help="SGD learning rate (default 0.001)")
+    p.add_argument("--branch-lr-scale", type=_number(float, 1e-12), metavar="X",
+                   help="the pose/force MLP and the head train at lr * X (default 10; 1 is one rate for all)")
+    p.add_argument("--branch-init", type=_number(float, 0.0), metavar="X",
+                   help="the head's pose/force columns start at X * their default init (default 0.1; 0: zeros)")
     p.add_argument("--backbone", choices=BACKBONE_CHOICES, help="image encoder (default vgg16; 'small' for a CPU)")
     p.add_argument("--image-size", type=_number(int, 32), metavar="N", help="input size, a multiple of 32 (default: the backbone's, 224 or 64)")
     p.add_argument("--pretrained", metavar="PATH", help="torchvision VGG weights file (vgg16-397923af.pth); never downloaded")
@@ -95,7 +99,7 @@ def add_parsers(sub) -> None:
 # argparse name -> TrainConfig field
 _FIELDS = {
     "variant": "variant", "epochs": "epochs", "warm_start_epochs": "warm_start_epochs", "batch_size": "batch_size",
-    "lr": "lr", "backbone": "backbone", "image_size": "image_size", "pretrained": "pretrained", "device": "device",
+    "lr": "lr", "branch_lr_scale": "branch_lr_scale", "branch_init": "branch_init", "backbone": "backbone", "image_size": "image_size", "pretrained": "pretrained", "device": "device",
     "labels": "labels", "seed": "seed", "workers": "num_workers", "cache": "cache", "threads": "threads",
     "val_subject": "val_subject", "split": "split", "keep_epochs": "keep_epochs",
 }

@@ -51,13 +51,34 @@ def image_tensor(image: np.ndarray, size: int) -> torch.Tensor:
     return torch.from_numpy(pixels).float().div_(255.0)
 
 
-def check_model_for_guidance(ckpt: dict, checkpoint) -> None:
-    """Guidance proposes 6-axis wrenches; a model that also takes a force-reference input is refused."""
+def check_model_for_guidance(ckpt: dict, checkpoint, allow_flat: bool = False) -> str | None:
+    """Refuse a model guidance cannot use; return a one-line note on what is not known, else None.
+
+    - a model that also takes a force-reference input (guidance proposes 6-axis wrenches only);
+    - a model whose Q barely depends on pose and force: its recorded sensitivity (the mean
+      |change of logit| when (P, F) moves within the bound, usdemo.model.sensitivity) is
+      below ``FLAT_RATIO`` x the logit's spread across frames, so every candidate of a
+      decision scores the same and the proposal is noise. ``allow_flat`` lets an evaluation
+      score such a model on purpose. A checkpoint written before the figure was recorded
+      is not refused: the note says its sensitivity is unknown.
+    """
     from usdemo.errors import ConfigError
+    from usdemo.model.sensitivity import FLAT_RATIO, is_flat
 
     if (ckpt.get("config") or {}).get("force_reference"):
         raise ConfigError(f"{checkpoint}: this model also takes the recording's force reference as input, which "
                           "guidance does not supply; guide with a model trained without --force-reference")
+    figure = ckpt.get("sensitivity")
+    flat = is_flat(figure)
+    if flat and not allow_flat:
+        raise ConfigError(f"{checkpoint}: this model's Q barely depends on pose and force (sensitivity "
+                          f"{figure['sensitivity']:.3g} vs spread {figure['spread']:.3g} of the logit, under "
+                          f"{FLAT_RATIO:g} x): it cannot rank moves; retrain it with the pose/force branch's own "
+                          "rate (--branch-lr-scale, default 10) and more joint epochs")
+    if flat is None:
+        return (f"{checkpoint}: its pose/force sensitivity is unknown (trained before usdemo recorded it): "
+                "whether its Q can rank moves was not checked")
+    return None
 
 
 class ModelScorer(Scorer):

@@ -175,8 +175,10 @@ class RunSummary:
         size = c.get("image_size") or {"small": 64}.get(c.get("backbone"), 224)
         warm = 0 if c.get("init_from") else (c.get("warm_start_epochs") if c.get("warm_start_epochs") is not None
                                              else c.get("epochs"))
+        legacy = "branch_lr_scale" not in c  # saved before the branch had its own rate
         return {"variant": c.get("variant"), "backbone": c.get("backbone"), "image size": size,
-                "warm epochs": warm, "epochs": c.get("epochs"), "lr": c.get("lr"), "batch": c.get("batch_size"),
+                "warm epochs": warm, "epochs": c.get("epochs"), "lr": c.get("lr"),
+                "branch lr scale": 1.0 if legacy else c.get("branch_lr_scale"), "batch": c.get("batch_size"),
                 "split": c.get("split"), "validation": ", ".join(self.split.get("val_subjects", [])) or "-",
                 "test": ", ".join(self.split.get("test_subjects", [])) or "-",
                 "seed": c.get("seed"), "pretrained": Path(c["pretrained"]).name if c.get("pretrained") else "-"}
@@ -186,9 +188,21 @@ class RunSummary:
         t = self.report.get("test") or {}
         return {k: t.get(k) for k in ("accuracy", "balanced_accuracy", "roc_auc", "f1")}
 
+    def sensitivity(self) -> dict:
+        """The chosen model's pose/force sensitivity (usdemo.model.sensitivity), from report.json:
+        ``sensitivity``, ``spread``, ``ratio`` (None each when the run predates the figure),
+        ``flat`` (True: guidance refuses it; None: unknown) and ``line``, one sentence."""
+        from usdemo.model.sensitivity import describe, is_flat
+
+        figure = self.report.get("sensitivity") or {}
+        out = {k: figure.get(k) for k in ("sensitivity", "spread", "ratio")}
+        out["flat"] = is_flat(figure)
+        out["line"] = describe(figure)
+        return out
+
     def best(self) -> dict:
         """The best model's validation metrics (report.json), else the newest epoch's."""
-        if self.report:
+        if "balanced_accuracy" in self.report:
             return {k: self.report.get(k) for k in ("accuracy", "balanced_accuracy", "roc_auc", "f1")}
         last = self.history[-1] if self.history else {}
         return {k: last.get("val_" + k) for k in ("accuracy", "balanced_accuracy", "roc_auc", "f1")}
@@ -253,6 +267,12 @@ def compare_runs(a: RunSummary, b: RunSummary) -> list[tuple[str, str, str, str]
         x, y = ma[key], mb[key]
         diff = f"{y - x:+.3f}" if _finite(x) and _finite(y) else ""
         rows.append((f"val {key.replace('_', ' ')}", _fmt(x), _fmt(y), diff))
+    na, nb = a.sensitivity(), b.sensitivity()
+    for key, what in (("sensitivity", "pose/force sensitivity"), ("spread", "logit spread"),
+                      ("ratio", "sensitivity / spread")):
+        x, y = na[key], nb[key]
+        diff = f"{y - x:+.3f}" if _finite(x) and _finite(y) else ""
+        rows.append((what, _fmt(x), _fmt(y), diff))
     rows.append(("epochs trained", str(len(a.history)), str(len(b.history)), ""))
     return rows
 
