@@ -31,9 +31,16 @@ def usdemo(*argv) -> int:
 def test_train_then_evaluate_json(study, tmp_path, capsys):
     run = tmp_path / "run"
     assert usdemo("train", study, "--out", run, "--variant", "net2", "--epochs", "1", "--warm-start-epochs", "1",
-                  "--val-subject", "s1", "--lr", "0.01", "--device", "cpu", "--seed", "3", *TINY) == 0
+                  "--val-subject", "s1", "--lr", "0.01", "--device", "cpu", "--seed", "3", "--branch-lr-scale", "5",
+                  *TINY) == 0
     out = capsys.readouterr().out
     assert "validation s1" in out and "best epoch 2" in out
+    # the chosen model's pose/force sensitivity, on the validation frames, beside the logit's spread
+    assert "pose/force sensitivity: moving (P, F) within 10 deg, 3 N changes the logit by" in out
+    assert "its spread across validation frames is" in out
+    report = json.loads((run / "report.json").read_text())
+    assert report["sensitivity"]["frames"] == 36 and report["sensitivity"]["sensitivity"] >= 0
+    assert json.loads((run / "config.json").read_text())["branch_lr_scale"] == 5.0
     assert (run / "best.pt").is_file() and (run / "last.pt").is_file() and (run / "metrics.csv").is_file()
     assert usdemo("evaluate", run / "best.pt", study / "s1.h5", "--json") == 0
     report = json.loads(capsys.readouterr().out)

@@ -181,9 +181,10 @@ def test_the_warm_start_is_a_checkpoint_validation_may_keep(tiny_config, tmp_pat
     assert hurt.best_epoch == 0 and torch.load(hurt.best, weights_only=True)["epoch"] == 0
     start, joint = torch.load(warm.best, weights_only=True)["model"], torch.load(hurt.best, weights_only=True)["model"]
     assert all(torch.equal(v, joint[k]) for k, v in start.items() if k.startswith("encoder."))
-    width = start["head.0.weight"].shape[1]  # the image columns: the classifier's; pose/force columns: zero
+    width = start["head.0.weight"].shape[1]  # the image columns: the classifier's; pose/force columns: small
     assert torch.equal(joint["head.0.weight"][:, :width], start["head.0.weight"])
-    assert not joint["head.0.weight"][:, width:].any()
+    columns = joint["head.0.weight"][:, width:]  # branch_init x the layer's default init, U(+-1/sqrt(fan_in))
+    assert columns.any() and columns.abs().max() <= 0.1 / joint["head.0.weight"].shape[1] ** 0.5 + 1e-7
     assert hurt.best_metrics["train_accuracy"] == pytest.approx(warm.best_metrics["train_accuracy"])
     kept = run_to_end(fit(tiny_config.replace(variant="net4", epochs=2, warm_start_epochs=0, init_from=warm.best,
                                               lr=50.0, start_candidate=False, out=str(tmp_path / "net4-no"),
