@@ -139,3 +139,16 @@ def test_the_guidance_check_refuses_a_flat_model(tiny_config, tmp_path):
     assert check_model_for_guidance({**ckpt, "sensitivity": just_over}, "run/best.pt") is None
     old = {k: v for k, v in ckpt.items() if k != "sensitivity"}
     assert "sensitivity is unknown" in check_model_for_guidance(old, "run/best.pt")
+
+
+def test_evaluate_measures_the_sensitivity_of_any_checkpoint(tiny_config, study):
+    """Where a checkpoint predates the figure, ``usdemo evaluate`` is where it comes from."""
+    from usdemo.model import evaluate
+    from usdemo.model.report import evaluation_summary
+
+    run = run_to_end(fit(tiny_config.replace(max_steps=2)))
+    report = run_to_end(evaluate(run.best, [str(study / "s3.h5")]))
+    figure = report["sensitivity"]
+    assert figure["on"] == "evaluated frames" and figure["frames"] == report["n"] and figure["spread"] > 0
+    assert any(line.startswith("pose/force sensitivity: moving (P, F) within 10 deg")
+               for line in evaluation_summary(report))

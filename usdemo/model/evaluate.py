@@ -10,6 +10,7 @@ from usdemo.model.distributed import DistContext
 from usdemo.model.engine import StepSettings, default_workers, predict, select_device
 from usdemo.model.metrics import scored_report
 from usdemo.model.progress import Progress
+from usdemo.model.sensitivity import on_rows as sensitivity_on_rows
 from usdemo.model.train import prepare_data
 
 __all__ = ["evaluate", "scored_report"]  # scored_report lives in metrics, below training and evaluation
@@ -20,7 +21,7 @@ def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch
              with_scores: bool = False):
     """A generator of Progress; returns (and attaches to the ``done`` event) the report:
     accuracy, balanced_accuracy, roc_auc, f1, precision, recall, log_loss, ece,
-    confusion, per_subject, plus ``leaky`` when evaluated subjects were trained on; with
+    confusion, per_subject, ``sensitivity`` (usdemo.model.sensitivity), plus ``leaky`` when evaluated subjects were trained on; with
     ``with_scores`` also ``scores`` (label, p_good, subject per frame) for curves."""
     model, ckpt = load_model(checkpoint)
     arch = ckpt["architecture"]
@@ -55,6 +56,9 @@ def evaluate(checkpoint, data, labels: str = "auto", device: str = "auto", batch
         "leaky": bool(seen),
         "subjects_seen_in_training": seen,
     })
+    # how much Q depends on pose and force, on these frames: for a checkpoint from before
+    # training recorded it, this is where the figure comes from (usdemo.model.sensitivity)
+    out["sensitivity"] = sensitivity_on_rows(model, prepared, rows, "evaluated frames")
     if with_scores:
         out["scores"] = {"label": frames.label[rows], "p_good": np.asarray(p_good), "subject": frames.subject[rows]}
     yield Progress("done", "eval", message="evaluation finished", metrics=out, result=out)

@@ -53,6 +53,10 @@ def evaluation_summary(result: dict) -> list[str]:
     for subject, m in result["per_subject"].items():
         lines.append(f"  {subject}: n {m['n']}, accuracy {fmt(m['accuracy'])}, balanced {fmt(m['balanced_accuracy'])}, "
                      f"ROC-AUC {fmt(m['roc_auc'])}")
+    if result.get("sensitivity"):
+        from usdemo.model.sensitivity import describe
+
+        lines.append(describe(result["sensitivity"]))
     if result["leaky"]:
         lines.append(f"note: subject(s) {', '.join(result['subjects_seen_in_training'])} were in the training set: "
                      "these numbers are optimistic")

@@ -99,6 +99,20 @@ def pose_force_sensitivity(model, images, quat_wxyz, wrench, moves: int = MOVES_
     return out
 
 
+def on_rows(model, prepared, rows, on: str, seed: int = 0, max_frames: int = 2000) -> dict:
+    """The figure on ``rows`` of a PreparedData (usdemo.model.train), at most ``max_frames`` of
+    them, evenly spaced so every recording keeps its share; ``on`` names them in the output."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if len(rows) > max_frames:
+        rows = rows[np.linspace(0, len(rows) - 1, max_frames).round().astype(np.int64)]
+    dataset = prepared.dataset(rows)
+    frames = prepared.frames
+    figure = pose_force_sensitivity(model, lambda r: dataset.__getitems__(r)[0].float().div_(255.0),
+                                    frames.pose[rows], frames.wrench[rows], seed=seed)
+    figure["on"] = on
+    return figure
+
+
 def is_flat(figure: dict | None) -> bool | None:
     """True when a recorded figure says Q barely depends on (P, F); None when unknown."""
     if not figure:

@@ -38,12 +38,12 @@ from usdemo.model.engine import (
     set_cpu_threads,
     train_one_epoch,
 )
-from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload, to_unit_float
+from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload
 from usdemo.model.guide_sets import write_for_run
 from usdemo.model.metrics import classification_metrics, jsonable, scored_report
 from usdemo.model.network import IMAGE_ONLY, build_model, load_pretrained_features
 from usdemo.model.progress import Progress
-from usdemo.model.sensitivity import pose_force_sensitivity
+from usdemo.model.sensitivity import on_rows as sensitivity_on_rows
 from usdemo.model.splits import Split, make_split
 
 CSV_FIELDS = (
@@ -347,15 +347,7 @@ def _record_sensitivity(folder: _RunFolder, data: PreparedData, split: Split, cf
     if ckpt["architecture"]["variant"] == IMAGE_ONLY:
         return {}
     on, rows = ("validation frames", split.val) if len(split.val) else ("training frames", split.train)
-    rows = np.asarray(rows)
-    if len(rows) > max_frames:  # evenly spaced: every recording keeps its share
-        rows = rows[np.linspace(0, len(rows) - 1, max_frames).round().astype(np.int64)]
-    model = model_from_checkpoint(ckpt, folder.best).to(device)
-    dataset = data.dataset(rows)
-    f = data.frames
-    figure = pose_force_sensitivity(model, lambda r: to_unit_float(dataset.__getitems__(r)[0]),
-                                    f.pose[rows], f.wrench[rows], seed=cfg.seed)
-    figure["on"] = on
+    figure = sensitivity_on_rows(model_from_checkpoint(ckpt, folder.best).to(device), data, rows, on, cfg.seed, max_frames)
     ckpt["sensitivity"] = figure
     save_checkpoint(folder.best, {k: v for k, v in ckpt.items() if k not in ("format", "format_version")})
     report["sensitivity"] = figure
