@@ -152,3 +152,17 @@ def test_evaluate_measures_the_sensitivity_of_any_checkpoint(tiny_config, study)
     assert figure["on"] == "evaluated frames" and figure["frames"] == report["n"] and figure["spread"] > 0
     assert any(line.startswith("pose/force sensitivity: moving (P, F) within 10 deg")
                for line in evaluation_summary(report))
+
+
+def test_the_runs_core_reads_the_sensitivity(tiny_config, tmp_path):
+    from usdemo.model.runs import compare_runs, read_run
+
+    run = run_to_end(fit(tiny_config.replace(max_steps=2)))
+    summary = read_run(run.out)
+    figure = summary.sensitivity()
+    assert figure["sensitivity"] == pytest.approx(run.sensitivity["sensitivity"])
+    assert figure["flat"] in (True, False) and figure["line"].startswith("pose/force sensitivity:")
+    rows = {r[0]: r for r in compare_runs(summary, summary)}
+    assert rows["sensitivity / spread"][3] == "+0.000" and rows["branch lr scale"][1] == "10.000"
+    old = read_run(tmp_path / "nothing")  # a run folder from before the figure: unknown, not an error
+    assert old.sensitivity()["flat"] is None and old.sensitivity()["line"] == "pose/force sensitivity: unknown"
