@@ -32,6 +32,10 @@ def training_summary(result) -> list[str]:
     if result.best:
         lines.append(f"best epoch {result.best_epoch}: val balanced accuracy {fmt(result.best_metrics.get('val_balanced_accuracy'))}"
                      f" -> {result.best}")
+    if getattr(result, "sensitivity", None):
+        from usdemo.model.sensitivity import describe
+
+        lines.append(describe(result.sensitivity))
     lines.append(f"run folder: {result.out}")
     return lines
 
@@ -49,6 +53,10 @@ def evaluation_summary(result: dict) -> list[str]:
     for subject, m in result["per_subject"].items():
         lines.append(f"  {subject}: n {m['n']}, accuracy {fmt(m['accuracy'])}, balanced {fmt(m['balanced_accuracy'])}, "
                      f"ROC-AUC {fmt(m['roc_auc'])}")
+    if result.get("sensitivity"):
+        from usdemo.model.sensitivity import describe
+
+        lines.append(describe(result["sensitivity"]))
     if result["leaky"]:
         lines.append(f"note: subject(s) {', '.join(result['subjects_seen_in_training'])} were in the training set: "
                      "these numbers are optimistic")
