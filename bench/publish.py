@@ -1,6 +1,6 @@
 """The whole published set from one command: the ablation (docs/results.*), then guide-eval with its models (docs/guidance.*).
 
-    nice -n 10 .venv/bin/python bench/publish.py [--jobs 2] [--quick] [--cache DIR] [--docs DIR]
+    nice -n 10 .venv/bin/python bench/publish.py [--jobs 2] [--quick] [--cache DIR] [--docs DIR] [results.py options]
 
 Runs ``bench/results.py`` (simulate the study, train image-only and Net1-Net4 on every fold
 and seed, the statistics and the ceiling, docs/results.json -> results.md), then
@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="the CI-sized run of every part (into --docs, not docs/)")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "usdemo-results")
     ap.add_argument("--docs", type=Path, default=ROOT / "docs", help="where the JSON and pages go")
-    args = ap.parse_args(argv)
+    args, training = ap.parse_known_args(argv)  # the rest goes to bench/results.py (--branch-lr-scale, --seeds ...)
     if args.quick and args.docs.resolve() == (ROOT / "docs").resolve():
         raise SystemExit("--quick writes smoke figures: give --docs DIR (not the published docs/)")
     args.docs.mkdir(parents=True, exist_ok=True)
@@ -38,6 +38,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(BENCH))
     import results
 
+    common += training
     r_args = results.parse(common)
     ablation = results.ablation_folder(r_args, results.simulation_arguments(r_args))
     steps = [

@@ -107,6 +107,11 @@ def parse(argv=None):
     ap.add_argument("--epochs", type=int, default=3, help="epochs every model trains after the warm start")
     ap.add_argument("--warm-start-epochs", type=int, default=3)
     ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net3", "net4"])
+    ap.add_argument("--branch-lr-scale", type=float, default=TrainConfig.branch_lr_scale,
+                    help="learning rate of the pose/force branch and head, times --lr (1 with --branch-init 0: the "
+                         "scheme before the branch had its own rate)")
+    ap.add_argument("--branch-init", type=float, default=TrainConfig.branch_init,
+                    help="the joint head's pose/force columns at the start, times their own init (0: zero)")
     ap.add_argument("--bootstrap", type=int, default=2000, help="subject resamples for the force-use intervals")
     ap.add_argument("--random-split", action="store_true", help="add the leaky random-frame run beside")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads per process")
@@ -133,7 +138,8 @@ def simulation_arguments(args) -> dict:
 def train_config(args, folder: Path, out: Path) -> TrainConfig:
     return TrainConfig(data=[str(folder)], out=str(out), backbone="small", image_size=args.image_size, epochs=args.epochs,
                        warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=args.lr, labels="merged",
-                       tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu")
+                       tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu",
+                       branch_lr_scale=args.branch_lr_scale, branch_init=args.branch_init)
 
 
 def ablation_folder(args, sim_args: dict) -> Path:
@@ -142,6 +148,9 @@ def ablation_folder(args, sim_args: dict) -> Path:
     key = {"sim": sim_args, "phantom": phantom_version(), "folds": args.folds, "seeds": args.seeds, "lr": args.lr,
            "image_size": args.image_size, "epochs": args.epochs, "warm": args.warm_start_epochs,
            "variants": sorted(args.variants), "random": args.random_split}
+    if (args.branch_lr_scale, args.branch_init) != (1.0, 0.0):
+        # the scheme before the branch had its own rate keeps the key it had then, so its folders are found
+        key["branch"] = [args.branch_lr_scale, args.branch_init]
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
     return args.cache / f"ablation-{digest}"
 
@@ -274,6 +283,7 @@ def main(argv=None) -> int:
                      "scheme": "kfold", "variants": ["image", *args.variants], "random_split": args.random_split,
                      "val_share_of_training_subjects": 0.2,
                      "checkpoint": "best validation balanced accuracy, the warm start (epoch 0) among the candidates",
+                     "branch_lr_scale": args.branch_lr_scale, "branch_init": args.branch_init,
                      "model_seconds_sum": round(trained_s, 1)},
         "subjects": study_facts(folder),
         "rows": result.rows,

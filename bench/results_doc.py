@@ -116,6 +116,15 @@ def box(doc, path: Path) -> Path:
                      reference_label="paper: validation accuracy (its own split)", y_range=(0.3, 1.0))
 
 
+def _branch(t: dict) -> str:
+    scale, init = t.get("branch_lr_scale", 1.0), t.get("branch_init", 0.0)
+    if (scale, init) == (1.0, 0.0):
+        return ("The joint head's pose/force columns start at zero and the pose/force branch trains at the same rate as "
+                "the image (`--branch-lr-scale 1 --branch-init 0`: the scheme before the branch had its own rate).")
+    return (f"The joint head's pose/force columns start at {init:g} x their own init and the pose/force branch and head "
+            f"train at {scale:g} x the learning rate (`--branch-lr-scale {scale:g} --branch-init {init:g}`).")
+
+
 def _minutes(seconds) -> str:
     return f"{_nan(seconds) / 60:.1f} min"
 
@@ -175,7 +184,8 @@ def markdown(doc) -> str:
         f"image-only classifier is trained {t['warm_start_epochs']} epoch(s) (the paper's warm start); every model "
         f"then starts from it and trains {t['epochs']} more epoch(s): Net1-Net4 jointly, the image-only model alone, "
         "so every model has the same budget, and each may keep its start (epoch 0 is a checkpoint validation may "
-        f"choose). SGD lr {t['lr']:g}, momentum {t['momentum']:g}, batch {t['batch_size']}; {t['seeds']} seeds per fold.",
+        f"choose). SGD lr {t['lr']:g}, momentum {t['momentum']:g}, batch {t['batch_size']}; {t['seeds']} seeds per fold. "
+        + _branch(t),
         f"- **Pairing**: each model's figure for a subject is the mean over its {n_subj} seeds; models are compared on "
         f"the {n_pairs} subjects (pairs), never on folds.",
         "",

@@ -279,7 +279,8 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
     models = []
     for path in (cfg.checkpoint, *cfg.more_checkpoints):
         model, ckpt = load_model(path)
-        check_model_for_guidance(ckpt, path)
+        # the evaluation judges flat models too (they are what it must tell apart): never refused for it
+        check_model_for_guidance(ckpt, path, allow_flat=True)
         models.append((ckpt["architecture"]["variant"], model, ckpt))
     if len({m[0] for m in models}) != len(models):
         raise ConfigError("the models evaluated together must be of different variants")
@@ -316,6 +317,7 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
     result = {
         "format": "usdemo.guide-eval", "checkpoint": str(cfg.checkpoint), "variant": models[0][0],
         "variants": [m[0] for m in models], "checkpoints": [str(cfg.checkpoint), *map(str, cfg.more_checkpoints)],
+        "sensitivity": {m[0]: m[2].get("sensitivity") for m in models},  # usdemo.model.sensitivity, None if unrecorded
         "backbone": models[0][2]["architecture"]["backbone"], "subjects": [envs[k].pseudonym for k in cfg.subjects],
         "starts": cfg.starts, "steps": cfg.steps, "seed": cfg.seed, "bound": cfg.bound.to_dict(),
         "threshold": PhantomEnv.THRESHOLD, "start_distribution": START_DISTRIBUTION, "execution_noise": EXECUTION_NOISE,

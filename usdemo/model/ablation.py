@@ -196,8 +196,9 @@ def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=N
     if (out / "ablation.csv").exists() and not resume:
         raise ConfigError(f"{out} already holds an ablation (ablation.csv): choose another --out, or resume it")
     if resume and (out / "ablation.json").exists():
-        saved = json.loads((out / "ablation.json").read_text()).get("config", {})
-        changed = sorted(k for k in _SAME_TO_RESUME if k in saved and saved[k] != base.to_dict()[k])
+        # read as a checkpoint's config is: fields it predates take the values it was trained with
+        saved = TrainConfig.from_dict(json.loads((out / "ablation.json").read_text()).get("config", {})).to_dict()
+        changed = sorted(k for k in _SAME_TO_RESUME if saved[k] != base.to_dict()[k])
         if changed:
             raise ConfigError(f"{out} holds an ablation trained with other {', '.join(changed)}: "
                               "resume it with the same settings, or choose another --out")
@@ -260,7 +261,7 @@ def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=N
 
 # Settings an ablation cannot change halfway (resume refuses them).
 _SAME_TO_RESUME = ("backbone", "image_size", "epochs", "warm_start_epochs", "batch_size", "lr", "momentum",
-                   "weight_decay", "dropout", "labels", "seed", "augment", "pretrained")
+                   "weight_decay", "dropout", "labels", "seed", "augment", "pretrained", "branch_lr_scale", "branch_init")
 
 
 def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, seed: int, split, name: str,
@@ -285,7 +286,9 @@ def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, see
     if result.stopped:
         return None
     row = _row(run, seed, split, name, result, chosen_on)
-    row.update(seed_index=int(seed_index), seconds=round(time.perf_counter() - t0, 1))
+    sens = result.sensitivity or {}
+    row.update(seed_index=int(seed_index), seconds=round(time.perf_counter() - t0, 1),
+               sensitivity=sens.get("sensitivity", math.nan), sensitivity_spread=sens.get("spread", math.nan))
     if result.test_scores is not None:
         rows_, p_good = result.test_scores
         np.savez(scores_path, rows=np.asarray(rows_, dtype=np.int64), p_good=np.asarray(p_good, dtype=np.float64))
@@ -301,7 +304,7 @@ def _stopped(out: Path, rows: list[dict]):
 
 
 ROW_FIELDS = ["run", "seed", "val_subject", "val_subjects", "model", "best_epoch", "n_test", "n_force_only_bad",
-              "chosen_on", *METRICS, "seed_index", "seconds"]
+              "chosen_on", *METRICS, "seed_index", "seconds", "sensitivity", "sensitivity_spread"]
 
 
 def _write(out: Path, rows: list[dict], base: TrainConfig, runs: int, scheme: str = "kfold",
