@@ -275,7 +275,8 @@ def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, see
     if row_path.exists() and (folder / "best.pt").exists():
         yield Progress("run", stage=tag, message=f"{tag}: finished earlier, read back")
         row = json.loads(row_path.read_text())
-        row.update({m: math.nan for m in METRICS if row.get(m) is None})  # JSON keeps NaN as null
+        row.update({m: math.nan for m in (*METRICS, "sensitivity", "sensitivity_spread")
+                    if m in row and row[m] is None})  # JSON keeps NaN as null
         return row, str(folder / "best.pt")
     if folder.exists():  # a model stopped halfway: begin it again
         import shutil
