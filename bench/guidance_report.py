@@ -331,7 +331,7 @@ def guidance_md(doc: dict, timing: dict | None) -> str:
              f"`{doc.get('phantom_version', '?')}`) "
              + (f"and docs/guidance-timing.json ({provenance(timing)})" if timing else "") + ".", "",
              f"Models: the ablation's ({abl.get('folder', '?')}, trained by commit(s) "
-             f"{', '.join(c[:10] for c in abl.get('trained_by_commits', [])) or '?'}; see [results.md](results.md)): "
+             f"{', '.join(abl.get('trained_by_commits', [])) or '?'}; see [results.md](results.md)): "
              f"per fold its seed-0 {', '.join(inp['variants'])}, trained on the annotators' merged votes of the fold's "
              f"training subjects, checkpoints chosen on their validation subjects. Each fold's models are evaluated "
              f"together on the fold's test subjects ({len(folds)} folds: every subject held out once), "

@@ -31,6 +31,7 @@ from pathlib import Path
 import torch
 
 from _common import ROOT, git_commit  # noqa: E402  (this checkout's usdemo first on sys.path)
+from results import trained_by  # noqa: E402
 
 from usdemo import __version__  # noqa: E402
 from usdemo.guide.closed_loop import EvalConfig, guide_eval, summarize  # noqa: E402
@@ -188,7 +189,8 @@ def main(argv=None) -> int:
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "threads": args.threads,
                     "processor": platform.processor() or platform.machine()},
         "ablation": {"folder": args.ablation.name, **ablation_doc,
-                     "trained_by_commits": commits_file.read_text().split() if commits_file.exists() else []},
+                     "opened_by_commits": commits_file.read_text().split() if commits_file.exists() else [],
+                     "trained_by_commits": trained_by(args.ablation)},
         "folds": [{"run": r["fold"]["run"], "subjects": r["fold"]["subjects"], "seconds": r["fold"]["seconds"],
                    "starts": r["starts"], "checkpoints": {v: str(Path(c).relative_to(args.ablation))
                                                           for v, c in r["fold"]["checkpoints"].items()}}

@@ -155,14 +155,42 @@ def ablation_folder(args, sim_args: dict) -> Path:
     return args.cache / f"ablation-{digest}"
 
 
+def stamp_trained(out: Path, stage: str, commit: str) -> None:
+    """Write the commit that trained a model into its row.json (the stage names its folder)."""
+    import re
+
+    m = re.match(r"run (\d+)/\d+(?: seed (\d+)/\d+)? (.+)$", stage)
+    if not m:
+        return
+    run, seed, name = int(m.group(1)), m.group(2), m.group(3).strip()
+    folder = out / f"run-{run:02d}" / (f"seed-{int(seed) - 1}" if seed else "") / ("warm-start" if name == "warm start" else name)
+    row_path = folder / "row.json"
+    if row_path.exists():
+        row = json.loads(row_path.read_text())
+        row.setdefault("trained_by", commit)
+        row_path.write_text(json.dumps(row))
+
+
+def trained_by(out: Path) -> list[str]:
+    """The commits that trained this folder's models, from their row.json ('unrecorded' before it was kept)."""
+    found = {}
+    for row_path in sorted(out.glob("run-*/**/row.json")):
+        c = json.loads(row_path.read_text()).get("trained_by", "unrecorded")
+        found[c] = found.get(c, 0) + 1
+    return [f"{c} ({n} models)" for c, n in found.items()]
+
+
 def run_ablation(args, cfg: TrainConfig, start: float, part=None):
     result = None
+    g = git_commit(CODE)
+    commit = g["commit"] + ("-dirty" if g["dirty"] else "")
     job = ablate(cfg, variants=tuple(args.variants), folds=args.folds, random_split=args.random_split, seeds=args.seeds,
                  resume=True, part=part)
     for event in job:
         if event.kind == "run":
             if event.result is None:
                 continue
+            stamp_trained(Path(cfg.out), event.stage, commit)
             rep = event.result.test_report or event.result.report
             print(f"{time.perf_counter() - start:7.0f} s  {event.stage}: test balanced accuracy "
                   f"{rep.get('balanced_accuracy', float('nan')):.3f}", flush=True)
@@ -260,7 +288,8 @@ def main(argv=None) -> int:
     doc = {
         "generator": "bench/results.py",
         **git_commit(CODE),
-        "trained_by_commits": commits,
+        "opened_by_commits": commits,  # every run of this script on the folder, training or reading back
+        "trained_by_commits": trained_by(out),
         "phantom_version": phantom_version(),
         "usdemo_version": __version__,
         "torch_version": torch.__version__,

@@ -142,6 +142,7 @@ def markdown(doc) -> str:
     n_pairs = len(table[models[0]]["balanced_accuracy"]) if models else 0
     tim = doc.get("timings", {})
     commits = doc.get("trained_by_commits", [])
+    opened = doc.get("opened_by_commits", [])
     lines = [
         "# Results: the ablation on the phantom",
         "",
@@ -150,7 +151,11 @@ def markdown(doc) -> str:
         f"Generated from `docs/results.json`: commit `{doc['commit'][:12]}`{' (with uncommitted changes)' if doc['dirty'] else ''}, "
         f"phantom `{doc['phantom_version']}`, usdemo {doc['usdemo_version']}, torch {doc['torch_version']}, "
         f"{doc['threads']} CPU thread(s) per process, {doc.get('jobs', 1)} process(es). "
-        f"Models trained by commit(s) {', '.join(f'`{c[:12]}`' for c in commits) or 'n/a'}. "
+        f"Models trained by: {', '.join(commits) or 'n/a'}"
+        + (f" (the runs of this script on the folder, training or reading back, were at commits "
+           f"{', '.join(f'`{c[:12]}`' for c in opened)})" if opened and any(c.startswith("unrecorded") for c in commits)
+           else "")
+        + ". "
         f"Time: simulation {_minutes(tim.get('simulate_s'))}, training {_minutes(tim.get('ablation_s'))} "
         f"(the models' own times add up to {_minutes(t.get('model_seconds_sum'))}), statistics "
         f"{_minutes(tim.get('statistics_s'))}; {_minutes(doc['elapsed_s'])} in all for this run"

@@ -20,7 +20,7 @@ def test_results_md_matches_results_json():
 
 def test_results_json_is_the_powered_design_with_provenance():
     doc = json.loads((ROOT / "docs" / "results.json").read_text())
-    assert len(doc["commit"]) == 40 and len(doc["phantom_version"]) == 12 and doc["trained_by_commits"]
+    assert len(doc["commit"]) == 40 and len(doc["phantom_version"]) == 12 and doc["trained_by_commits"] and doc["opened_by_commits"]
     assert {"results", "study", "doc"} <= set(doc["commands"]) and doc["torch_version"] and not doc["quick"]
     assert {"image", "net1", "net2", "net3", "net4"} <= set(doc["per_subject"])
     per_subject = doc["per_subject"]["net4"]["balanced_accuracy"]
