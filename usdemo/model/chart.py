@@ -164,7 +164,7 @@ def box_chart(groups: list[str], values: list[list[float]], path: str | Path, ti
             for x in v:
                 px = int(bx - box_w / 2 - 10 + rng.uniform(-5, 5))
                 cv2.circle(img, (px, ypix(x)), 3, SERIES_COLOURS[1], -1, cv2.LINE_AA)
-            _text(img, f"median {med:.3f}", (bx, ypix(hi) + 14), 0.4, anchor="center")
+            _text(img, f"median {med:.3f}", (bx, ypix(w_hi) - 10), 0.4, anchor="center")
         ref = references[g] if g < len(references) else None
         if ref is not None:
             rx = int(centre + slot * 0.22)
