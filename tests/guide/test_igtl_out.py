@@ -55,3 +55,43 @@ def test_a_busy_port_is_a_clear_error():
     with ProposalSender(port=0) as first:
         with pytest.raises(ConfigError, match="pick another --igtl-port"):
             ProposalSender(port=first.address[1])
+
+
+def test_the_switch_opens_and_closes_the_server_between_proposals():
+    from usdemo.guide.igtl_out import SenderSwitch
+
+    d = _decision()
+    switch = SenderSwitch(on=False, port=0)
+    assert switch.send(d) == 0 and not switch.on and switch.sent == 0
+    switch.want(True)  # ticked while the loop runs: listening from its next proposal
+    switch.send(d)
+    assert switch.on and switch.address is not None and switch.sent == 1
+    client = pyigtl.OpenIGTLinkClient(*switch.address)
+    try:
+        assert _wait_for(lambda: switch._sender.clients == 1)
+        assert switch.send(d) == 1
+        assert client.wait_for_message(STRING_DEVICE, timeout=10) is not None
+    finally:
+        client.stop()
+    switch.want(False)
+    assert switch.send(d) == 0 and not switch.on and switch.sent == 2
+    switch.close()
+
+
+def test_the_switch_turns_itself_off_with_the_reason_when_the_port_is_taken():
+    import socket
+
+    from usdemo.guide.igtl_out import SenderSwitch
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen(1)
+    try:
+        switch = SenderSwitch(on=True, port=taken.getsockname()[1])
+        assert switch.send(_decision()) == 0
+        assert not switch.on and "cannot listen" in switch.error
+        switch.want(True)  # asked again: the old reason is gone until it fails again
+        assert switch.error == ""
+        switch.close()
+    finally:
+        taken.close()

@@ -42,6 +42,9 @@ def add_parsers(sub) -> None:
     _bound_options(p)
     p.add_argument("--json", metavar="OUT.json", help="write every decision as JSON here")
     p.add_argument("--with-candidates", action="store_true", help="with --json: include every candidate and its Q")
+    p.add_argument("--threads", type=number(int, low=1), metavar="N",
+                   help="torch CPU threads for the model (default: every core this process may use, less one for the "
+                   "rig's devices with --live; one inter-op thread either way)")
     live = p.add_argument_group("live guidance")
     live.add_argument("--live", action="store_true", help="guide on live frames from the rig instead of a recording")
     live.add_argument("--rig", metavar="RIG.toml", help="rig file (docs/rig.md); default: the simulated rig")
@@ -130,6 +133,9 @@ def guide(args) -> int:
         raise ConfigError("give either --rig RIG.toml or --simulate, not both")
     if (args.rig or args.simulate) and not args.live:
         raise ConfigError("--rig and --simulate are for --live guidance")
+    from usdemo.guide.threads import apply_thread_policy
+
+    apply_thread_policy(args.threads, rig_running=args.live)
     g = load_guide(_checkpoint(args.checkpoint), args.sampler, args.n, _bound(args), args.seed)
     if not args.live:
         from usdemo.guide.jobs import guide_recording

@@ -4,7 +4,7 @@ A :class:`JobWorker` takes a function that makes the job from a stop flag, runs 
 generator in a thread of its own and re-emits what it yields in the GUI thread:
 ``progress(Progress)`` for every record, then exactly one of ``finished(result)`` or
 ``failed(message)`` (the one-line message a user sees; a bug's traceback goes to the
-log). :meth:`stop` asks the job to stop at its next step (it then finishes with what it
+log). :meth:`detach` makes it silent from then on; :meth:`stop` asks the job to stop at its next step (it then finishes with what it
 did); :meth:`close` stops it and waits for the thread, for a tab that is closing.
 """
 
@@ -36,6 +36,7 @@ class JobWorker(QObject):
         self.name = name
         self.stop_flag = StopFlag()
         self._thread: threading.Thread | None = None
+        self._detached = False
         self._from_thread.connect(self._deliver, Qt.QueuedConnection)
 
     @property
@@ -51,6 +52,11 @@ class JobWorker(QObject):
     def stop(self, reason: str = "stopped by user") -> None:
         """Ask the job to stop at its next step; it then finishes with what it did."""
         self.stop_flag.set(reason)
+
+    def detach(self) -> None:
+        """Deliver nothing more: a view that has moved on to another job must not hear this one end."""
+        self._detached = True
+        self.stop("no longer wanted")
 
     def close(self, timeout: float | None = 10.0) -> bool:
         """Stop the job and wait for its thread; True when it has ended."""
@@ -78,4 +84,6 @@ class JobWorker(QObject):
         self._from_thread.emit("finished", result)
 
     def _deliver(self, what: str, value: object) -> None:
+        if self._detached:
+            return
         {"progress": self.progress, "finished": self.finished, "failed": self.failed}[what].emit(value)

@@ -118,3 +118,63 @@ class ProposalSender:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class SenderSwitch:
+    """An OpenIGTLink output a view can switch on and off while a live loop runs.
+
+    The view says what it wants from its own thread (:meth:`want`, never blocking); the
+    loop's thread opens or closes the :class:`ProposalSender` at its next proposal and
+    sends through it, so the socket is only ever touched by one thread. A port that cannot
+    be listened on switches it off again and leaves the reason in :attr:`error`. It has the
+    ``send`` / ``sent`` / ``address`` of a ProposalSender, so the live loop takes either.
+    """
+
+    def __init__(self, on: bool = False, port: int = DEFAULT_PORT, host: str = "127.0.0.1"):
+        self._lock = threading.Lock()
+        self._want = (bool(on), int(port))
+        self._host = host
+        self._sender: ProposalSender | None = None
+        self.sent = 0
+        self.address: tuple[str, int] | None = None  # where it listens (or last listened)
+        self.error = ""
+
+    def want(self, on: bool, port: int | None = None) -> None:
+        with self._lock:
+            self._want = (bool(on), self._want[1] if port is None else int(port))
+            if on:
+                self.error = ""
+
+    @property
+    def on(self) -> bool:
+        """Listening now (the loop has applied the last :meth:`want`)."""
+        return self._sender is not None
+
+    def _apply(self) -> None:
+        with self._lock:
+            on, port = self._want
+        if on and self._sender is None:
+            try:
+                self._sender = ProposalSender(port, self._host)
+            except ConfigError as exc:
+                with self._lock:
+                    self._want = (False, port)
+                    self.error = str(exc)
+                return
+            self.address = self._sender.address
+        elif not on and self._sender is not None:
+            self._sender.close()
+            self._sender = None
+
+    def send(self, decision) -> int:
+        """Apply the last wish, then send the proposal if switched on; returns how many clients got it."""
+        self._apply()
+        if self._sender is None:
+            return 0
+        delivered = self._sender.send(decision)
+        self.sent += 1
+        return delivered
+
+    def close(self) -> None:
+        self.want(False)
+        self._apply()

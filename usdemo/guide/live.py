@@ -71,9 +71,10 @@ class LiveRun:
     decisions: list[Decision]
     sent: int  # proposals sent over OpenIGTLink
     address: tuple[str, int] | None
+    count: int = 0  # decisions made (``decisions`` holds them only when the loop was asked to keep them)
 
     def to_dict(self) -> dict:
-        return {"decisions": [d.to_dict() for d in self.decisions], "igtl_sent": self.sent,
+        return {"decisions": [d.to_dict() for d in self.decisions], "count": self.count, "igtl_sent": self.sent,
                 "igtl_address": list(self.address) if self.address else None}
 
 
@@ -98,36 +99,45 @@ def guide_live(guide: Guide, rig_cfg, sender=None, decisions: int | None = None,
 
 def guide_acquisition(guide: Guide, acquisition, sender=None, decisions: int | None = None,
                       duration_s: float | None = None, max_rate_hz: float = 10.0, stop=None,
-                      startup_timeout_s: float = 20.0, no_frames: str = "the rig: check the devices in the Acquire tab"):
+                      startup_timeout_s: float = 20.0, no_frames: str = "the rig: check the devices in the Acquire tab",
+                      keep: bool = True):
     """Decide on each new frame of a running acquisition (at most ``max_rate_hz``); returns a :class:`LiveRun`.
 
     The one live loop, for the command line (:func:`guide_live`) and the Model tab: each
     ``step`` record carries its Decision as ``result`` and the frame it saw as ``detail``.
     ``no_frames`` ends the error raised when nothing arrives within ``startup_timeout_s``.
+    ``keep=False`` keeps no decision in the result, only their count: a window that guides
+    for an hour must not hold every candidate of every decision (88 kB each at N=1000).
+    ``sender`` may be a :class:`usdemo.guide.igtl_out.SenderSwitch`, switched on and off
+    while the loop runs.
     """
     pace = threading.Event()  # never set: its wait() paces the loop without a bare sleep
     made: list[Decision] = []
+    count = 0
     t0 = time.monotonic()
     last_t = None
     yield Progress("prepare", message="waiting for live frames")
     while not should_stop(stop) and (duration_s is None or time.monotonic() - t0 < duration_s):
-        if decisions is not None and len(made) >= decisions:
+        if decisions is not None and count >= decisions:
             break
         seen = newest_observation(acquisition, last_t)
         if seen is None:
-            if not made and time.monotonic() - t0 > startup_timeout_s:
+            if not count and time.monotonic() - t0 > startup_timeout_s:
                 raise DeviceError(f"no frame, pose and force within {startup_timeout_s:g} s from {no_frames}")
             pace.wait(0.005)
             continue
         last_t, image, quat, wrench = seen
-        d = guide.decide(image, quat, wrench, frame=len(made))
-        made.append(d)
+        d = guide.decide(image, quat, wrench, frame=count)
+        count += 1
+        if keep:
+            made.append(d)
         if sender is not None:
             sender.send(d)
-        yield Progress("step", stage="live", step=len(made), steps=decisions or 0,
+        yield Progress("step", stage="live", step=count, steps=decisions or 0,
                        metrics={"q": d.current.q, "q_proposed": d.proposed.q},
                        message=f"Q {d.current.q:.2f} -> {d.proposed.q:.2f}", result=d, detail=image)
         pace.wait(max(0.0, 1.0 / max_rate_hz - d.seconds))
-    result = LiveRun(made, sender.sent if sender is not None else 0, sender.address if sender is not None else None)
-    yield Progress("done", result=result, message=f"{len(made)} live proposals")
+    result = LiveRun(made, sender.sent if sender is not None else 0, sender.address if sender is not None else None,
+                     count)
+    yield Progress("done", result=result, message=f"{count} live proposals")
     return result

@@ -104,5 +104,30 @@ def decision_view(d: Decision) -> dict:
         "force_names": FORCE_NAMES, "force_current": np.asarray(cur.wrench)[order],
         "force_proposed": np.asarray(prop.wrench)[order],
         "offsets_deg": offsets, "candidate_q": np.asarray(c.q), "best": int(c.best),
+        "cloud": cloud_raster(offsets, np.asarray(c.q)),
     }
+
+
+CLOUD_CELLS = 48  # the candidate cloud's raster, cells a side
+
+
+def cloud_raster(offsets_deg: np.ndarray, q: np.ndarray, cells: int = CLOUD_CELLS) -> dict:
+    """The candidate cloud as one small image a view draws at once (not a point per candidate).
+
+    Offsets (degrees about the probe's x and y) fall into ``cells`` x ``cells`` cells over
+    a square of half-width ``extent`` degrees; each cell holds the best Q of its candidates,
+    scaled over this cloud's own Q range to 1..255 (0: no candidate), as ``index`` (uint8,
+    rows along y). ``low`` and ``high`` are that range.
+    """
+    index = np.zeros((cells, cells), np.uint8)
+    if not len(q):
+        return {"index": index, "extent": 1.0, "low": float("nan"), "high": float("nan")}
+    xy = np.asarray(offsets_deg, float)[:, :2]
+    extent = max(1.0, float(np.ceil(np.max(np.abs(xy)))))
+    ij = np.clip(((xy + extent) / (2 * extent) * cells).astype(int), 0, cells - 1)
+    low, high = float(np.min(q)), float(np.max(q))
+    scaled = (np.asarray(q, float) - low) / (high - low) if high > low else np.full(len(q), 0.5)
+    level = (1 + np.round(scaled * 254)).astype(np.uint8)
+    np.maximum.at(index, (ij[:, 1], ij[:, 0]), level)
+    return {"index": index, "extent": extent, "low": low, "high": high}
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 import pyqtgraph as pg
@@ -11,7 +12,7 @@ from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import QGridLayout, QLabel, QSlider, QSplitter, QVBoxLayout, QWidget
 
 from usdemo.gui.model.guide_controls import GuideControls
-from usdemo.gui.model.guide_widgets import CandidateCloud, ForceBars, OrientationView, QGauge, q_colour
+from usdemo.gui.model.guide_widgets import CandidateCloud, ForceBars, OrientationView, PaintLedger, QGauge, q_colour
 from usdemo.gui.worker import JobWorker
 from usdemo.guide.replay import RecordingGuide, decision_view
 from usdemo.jobs import Progress
@@ -19,6 +20,9 @@ from usdemo.model import runs as core
 
 LIVE_GUIDANCE = "live guidance"  # how the view says it needs the rig's devices (RigSession.set_needed)
 FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with something to read
+RENDER_MS = 30  # live: how often the view looks for a decision to draw (the newest; older ones are skipped)
+UNPAINTED_S = 0.5  # live: draw anyway when the last decision has not been painted for this long
+LIVE_CURVE = 600  # live: decisions the Q curve keeps
 
 
 def _open_job(checkpoint, recording, sampler, n, seed, study, stop):
@@ -36,8 +40,21 @@ def _open_job(checkpoint, recording, sampler, n, seed, study, stop):
 def _decide_job(guide: RecordingGuide, frame: int):
     d = guide.decide(frame)
     image = guide.rec.frame(frame)
-    yield Progress("done", result=(frame, d, image))
-    return frame, d, image
+    result = (frame, d, image, None if d is None else decision_view(d))
+    yield Progress("done", result=result)
+    return result
+
+
+def _with_views(job):
+    """A live job whose step records carry (image, decision_view) as detail: what the view draws, made in the job's thread."""
+    while True:
+        try:
+            record = next(job)
+        except StopIteration as end:
+            return end.value
+        if record.kind == "step" and record.result is not None:
+            record.detail = (record.detail, decision_view(record.result))
+        yield record
 
 
 class GuideView(QWidget):
@@ -53,8 +70,18 @@ class GuideView(QWidget):
         self.decisions: dict[int, object] = {}
         self.shown: dict | None = None  # decision_view of what is on screen
         self.decision = None
-        self.live_times: list[float] = []
+        self.live_times: deque[float] = deque(maxlen=1000)
+        self.live_q: deque[float] = deque(maxlen=LIVE_CURVE)
+        self.live_count = 0
         self.live_result = None
+        self.latest = None  # live: the newest decision not drawn yet, (decision, image, view)
+        self.switch = None  # live: the OpenIGTLink output (usdemo.guide.igtl_out.SenderSwitch)
+        self.shown_id = 0  # counts decisions drawn; every panel is drawn from the same one
+        self.renders, self.skipped = 0, 0
+        self.last_render = 0.0
+        self.render_timer = QTimer(self)
+        self.render_timer.setInterval(RENDER_MS)
+        self.render_timer.timeout.connect(self._render_latest)
         self.waiting = QTimer(self)
         self.waiting.setInterval(100)
         self.waiting.timeout.connect(self._wait_for_rig)
@@ -66,6 +93,7 @@ class GuideView(QWidget):
         c.forward.clicked.connect(lambda: self.step(+1))
         c.play.toggled.connect(self._play)
         c.live.toggled.connect(self._live)
+        c.igtl.toggled.connect(self._igtl_switched)
         self.player = QTimer(self)
         self.player.setInterval(200)
         self.player.timeout.connect(self._tick)
@@ -129,6 +157,10 @@ class GuideView(QWidget):
         layout.addWidget(self.controls)
         layout.addWidget(self.notice)
         layout.addWidget(split, 1)
+        self.ledger = PaintLedger(self)
+        for name, widget in (("image", self.image_view), ("gauge", self.gauge), ("text", self.info),
+                             ("orientation", self.orientation), ("forces", self.forces), ("cloud", self.cloud)):
+            self.ledger.watch(name, widget)
         self.set_study(study)
 
     # -- choosing -------------------------------------------------------------------------------
@@ -210,8 +242,8 @@ class GuideView(QWidget):
 
     def _decided(self, result) -> None:
         self.worker = None
-        frame, d, image = result
-        self.show_decision(frame, d, image)
+        frame, d, image, v = result
+        self.show_decision(frame, d, image, v)
         if self.pending is not None:
             frame, self.pending = self.pending, None
             self.go_to(frame)
@@ -230,13 +262,24 @@ class GuideView(QWidget):
 
     def _failed(self, text: str) -> None:
         self.worker = None
+        self.render_timer.stop()
+        self.switch = None
+        self.controls.port.setEnabled(True)
         self._release_rig()
         self.notice.setText(text)
         self.message.emit("error", text)
         self.controls.live.setChecked(False)
 
     # -- drawing ----------------------------------------------------------------------------------
-    def show_decision(self, frame: int, d, image) -> None:
+    def show_decision(self, frame: int, d, image, v: dict | None = None, live: bool = False) -> None:
+        """Draw one decision into every panel at once (``v``: its decision_view, made off the GUI thread)."""
+        self.shown_id += 1
+        self.renders += 1
+        self.last_render = time.monotonic()
+        self._draw(frame, d, image, v, live)
+        self.ledger.rendered(self.shown_id)
+
+    def _draw(self, frame: int, d, image, v, live: bool) -> None:
         self.frame = frame
         self.slider.blockSignals(True)
         self.slider.setValue(frame)
@@ -249,11 +292,12 @@ class GuideView(QWidget):
             self.overlay.setText("no pose or force")
             self.gauge.set_values(math.nan, math.nan)
             return
-        self.decision, v = d, decision_view(d)
+        self.decision, v = d, (v if v is not None else decision_view(d))
         self.shown = v
-        self.decisions[frame] = d
-        xs = sorted(self.decisions)
-        self.proposal_dots.setData(xs, [self.decisions[x].proposed.q for x in xs])
+        if not live:  # live decisions are not kept: the Q curve counts them
+            self.decisions[frame] = d
+            xs = sorted(self.decisions)
+            self.proposal_dots.setData(xs, [self.decisions[x].proposed.q for x in xs])
         self.gauge.set_values(v["q_current"], v["q_proposed"])
         move = (f"turn {v['turn_deg']:.1f}°, Fz {v['force_current'][0]:.1f} → {v['force_proposed'][0]:.1f} N"
                 if v["accepted"] else "stay: no candidate beats the current Q")
@@ -266,7 +310,7 @@ class GuideView(QWidget):
             f"decision {v['ms']:.1f} ms")
         self.orientation.set_angles(v["angles_current"], v["angles_proposed"], v["turn_deg"])
         self.forces.set_forces(v["force_names"], v["force_current"], v["force_proposed"])
-        self.cloud.set_candidates(v["offsets_deg"], v["candidate_q"], v["best"])
+        self.cloud.set_candidates(v["offsets_deg"], v["candidate_q"], v["best"], v.get("cloud"))
 
     # -- live -------------------------------------------------------------------------------------
     def _live(self, on: bool) -> None:
@@ -313,34 +357,36 @@ class GuideView(QWidget):
             self.rig_session.set_needed(False, "after live guidance; they start again on the Acquire tab", by=LIVE_GUIDANCE)
 
     def _start_live(self) -> None:
+        from usdemo.guide.igtl_out import SenderSwitch
+        from usdemo.guide.threads import apply_thread_policy
+
         session = self.rig_session
         self._stop_worker()
         c = self.controls
         run = self.runs[c.run.currentIndex()]
-        sampler, n, seed, igtl, port = c.sampler.currentText(), c.n.value(), c.seed.value(), c.igtl.isChecked(), c.port.value()
-        rate = c.rate.value()
+        sampler, n, seed, rate = c.sampler.currentText(), c.n.value(), c.seed.value(), c.rate.value()
         acquisition = session.acquisition
-        self.live_times, self.decisions = [], {}
-        self.live_q: list[float] = []
+        self.live_times.clear()
+        self.live_q.clear()
+        self.live_count, self.latest, self.decisions = 0, None, {}
+        self.proposal_dots.setData([], [])
         self.labels_strip.clear()
         self.labels_title.setText("Live: no labels yet (the timeline counts decisions)")
         self.timeline.setTitle("Q of each live decision")
+        self.threads = apply_thread_policy(rig_running=True)  # torch's threads are the process's: set here, once
+        switch = self.switch = SenderSwitch(c.igtl.isChecked(), c.port.value())
+        c.port.setEnabled(not c.igtl.isChecked())
 
         def job(stop):
             from usdemo.guide.decision import load_guide
             from usdemo.guide.live import guide_acquisition
 
             guide = load_guide(run.checkpoint, sampler, n, None, seed)
-            sender = None
-            if igtl:
-                from usdemo.guide.igtl_out import ProposalSender
-
-                sender = ProposalSender(port, "127.0.0.1")
             try:
-                return (yield from guide_acquisition(guide, acquisition, sender, max_rate_hz=rate, stop=stop))
+                inner = guide_acquisition(guide, acquisition, switch, max_rate_hz=rate, stop=stop, keep=False)
+                return (yield from _with_views(inner))
             finally:
-                if sender is not None:
-                    sender.close()
+                switch.close()
 
         self.notice.setText("")
         self.worker = JobWorker(job, "live guidance", self)
@@ -348,40 +394,97 @@ class GuideView(QWidget):
         self.worker.finished.connect(self._live_done)
         self.worker.failed.connect(self._failed)
         self.worker.start()
+        self.render_timer.start()
+
+    def _igtl_switched(self, on: bool) -> None:
+        """The OpenIGTLink switch works during live guidance too: the loop opens or closes the server at its next proposal."""
+        if self.switch is not None:
+            self.switch.want(on, self.controls.port.value())
+            self.controls.port.setEnabled(not on)
 
     def _live_step(self, record) -> None:
+        """Only note the newest decision: drawing is the render timer's, within its budget."""
         if record.kind != "step" or record.result is None:
             return
         d = record.result
+        image, v = record.detail
+        self.live_count += 1
         self.live_times.append(time.monotonic())
         self.live_q.append(d.current.q)
-        self.q_curve.setData(np.arange(len(self.live_q)), np.asarray(self.live_q))
-        self.show_decision(int(d.frame), d, record.detail)
-        self.frame_label.setText(f"live decision {d.frame + 1}, {self.live_rate():.1f} decisions/s")
+        if self.latest is not None:
+            self.skipped += 1
+        self.latest = (d, image, v)
+        self._render_latest()
+
+    def _render_latest(self) -> None:
+        """Draw the newest decision, unless the panels have not yet painted the last one (then it waits)."""
+        self._igtl_state()
+        if self.latest is None:
+            return
+        if not self.ledger.settled() and time.monotonic() - self.last_render < UNPAINTED_S:
+            return
+        d, image, v = self.latest
+        self.latest = None
+        self.q_curve.setData(np.arange(self.live_count - len(self.live_q), self.live_count) + 1, np.asarray(self.live_q))
+        self.show_decision(int(d.frame), d, image, v, live=True)
+        self.frame_label.setText(f"live decision {d.frame + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
+
+    def _igtl_state(self) -> None:
+        switch = self.switch
+        if switch is not None and switch.error:
+            text, switch.error = switch.error, ""
+            c = self.controls
+            c.igtl.blockSignals(True)
+            c.igtl.setChecked(False)
+            c.igtl.blockSignals(False)
+            c.port.setEnabled(True)
+            self.notice.setText(text)
+            self.message.emit("error", text)
+
+    def _igtl_line(self) -> str:
+        switch = self.switch
+        if switch is None or not switch.on or switch.address is None:
+            return ""
+        host, port = switch.address
+        return f"; OpenIGTLink on {host}:{port}, {switch.sent} sent"
 
     def live_rate(self) -> float:
-        t = self.live_times[-20:]
+        t = list(self.live_times)[-20:]
         return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
 
     def _live_done(self, result) -> None:
         self.worker = None
+        self.render_timer.stop()
+        self._render_latest_now()
+        self._igtl_state()
+        self.switch = None
+        self.controls.port.setEnabled(True)
         self.live_result = result
         self._release_rig()
         self.controls.live.setChecked(False)
         sent = f", {result.sent} sent over OpenIGTLink" if result is not None and result.address else ""
-        self.message.emit("info", f"live guidance: {len(result.decisions) if result else 0} proposals{sent}")
+        self.message.emit("info", f"live guidance: {result.count if result else 0} proposals{sent}")
 
-    def _stop_worker(self) -> None:
+    def _render_latest_now(self) -> None:
+        if self.latest is not None:
+            self.last_render = 0.0
+            self._render_latest()
+
+    def _stop_worker(self, wait: bool = False) -> None:
+        """Leave the running job: it stops at its next step and is not heard from again (waited for only on shutdown)."""
         if self.worker is not None:
-            self.worker.close()
+            self.worker.detach()
+            if wait:
+                self.worker.close()
             self.worker = None
         self.pending = None
         self.first = []
 
     def shutdown(self) -> bool:
         self.player.stop()
+        self.render_timer.stop()
         self.waiting.stop()
-        self._stop_worker()
+        self._stop_worker(wait=True)
         if self.guide is not None:
             self.guide.close()
             self.guide = None

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QRectF, Qt
+from PySide6.QtCore import QEvent, QObject, QRectF, Qt
 from PySide6.QtGui import QColor, QFont, QPainter, QPen
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
@@ -124,39 +124,82 @@ class ForceBars(pg.PlotWidget):
 
 
 class CandidateCloud(pg.PlotWidget):
-    """Candidates' orientation offsets from the current pose (degrees about the probe's x and y), coloured by Q."""
+    """Candidates' orientation offsets from the current pose (degrees about the probe's x and y), coloured by Q.
+
+    Drawn as one small image (usdemo.guide.replay.cloud_raster, made off the GUI thread)
+    through a colour table made once: a decision costs one setImage, not a brush per candidate.
+    """
 
     def __init__(self, parent=None):
-        super().__init__(parent=parent, title="Candidates: turn from now (°), colour = Q, ★ chosen")
+        super().__init__(parent=parent, title="Candidates: turn from now (°), colour = best Q in each cell, ★ chosen")
         self.setBackground("w")
         self.showGrid(x=True, y=True, alpha=0.3)
         self.setLabel("bottom", "about probe x (°)")
         self.setLabel("left", "about probe y (°)")
         self.setAspectLocked(True)
-        self.cloud = pg.ScatterPlotItem(size=6, pen=None)
+        self.image = pg.ImageItem(axisOrder="row-major")
+        lut = pg.colormap.get("viridis").getLookupTable(0.0, 1.0, 255, alpha=True)
+        self.lut = np.vstack([np.zeros((1, 4), np.uint8), lut.astype(np.uint8)])  # index 0: no candidate, transparent
         self.chosen = pg.ScatterPlotItem(size=22, symbol="star", brush=pg.mkBrush("#ffd700"), pen=pg.mkPen("#000"))
         self.origin = pg.ScatterPlotItem([0], [0], size=10, symbol="+", pen=pg.mkPen("#000", width=2))
-        for item in (self.cloud, self.origin, self.chosen):
+        for item in (self.image, self.origin, self.chosen):
             self.addItem(item)
-        self.colours = pg.colormap.get("viridis")
         self.range_text = pg.TextItem(color="#222", anchor=(0, 1))
         self.range_text.setParentItem(self.getPlotItem().vb)
         self.range_text.setPos(4, 4)
         self.range_text.setAnchor((0, 0))
         self.n = 0
+        self.extent = None
 
-    def set_candidates(self, offsets_deg: np.ndarray, q: np.ndarray, best: int) -> None:
+    def set_candidates(self, offsets_deg: np.ndarray, q: np.ndarray, best: int, raster: dict | None = None) -> None:
+        from usdemo.guide.replay import cloud_raster
+
         self.n = len(q)
         if not len(q):
-            self.cloud.setData([], [])
+            self.image.clear()
             self.chosen.setData([], [])
+            self.range_text.setText("")
             return
-        # Colour spans this cloud's own Q range: candidates often differ by less than 0.01.
-        low, high = float(np.min(q)), float(np.max(q))
-        scaled = (np.asarray(q) - low) / (high - low) if high > low else np.full(len(q), 0.5)
-        colours = self.colours.map(scaled, mode="qcolor")
-        brushes = [pg.mkBrush(c) for c in colours]
-        self.range_text.setText(f"Q {low:.3f} (dark) … {high:.3f} (bright)")
-        self.cloud.setData(offsets_deg[:, 0], offsets_deg[:, 1], brush=brushes)
+        raster = raster if raster is not None else cloud_raster(offsets_deg, q)
+        e = raster["extent"]
+        self.image.setImage(raster["index"], lut=self.lut, levels=(0, 255), autoLevels=False)
+        self.image.setRect(-e, -e, 2 * e, 2 * e)
+        if e != self.extent:  # a fixed range: no auto-range pass per decision
+            self.extent = e
+            self.setRange(xRange=(-e, e), yRange=(-e, e), padding=0.05)
+        self.range_text.setText(f"Q {raster['low']:.3f} (dark) … {raster['high']:.3f} (bright)")
         if best >= 0:
             self.chosen.setData([offsets_deg[best, 0]], [offsets_deg[best, 1]])
+        else:
+            self.chosen.setData([], [])
+
+
+class PaintLedger(QObject):
+    """Which decision each panel last painted: the view renders one decision into every panel at once,
+    and draws the next only once all of them have painted the last (or they are not on screen)."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.panels: dict[QWidget, str] = {}
+        self.current = 0  # the decision id the panels hold now
+        self.painted: dict[str, int] = {}
+
+    def watch(self, name: str, widget: QWidget) -> None:
+        target = widget.viewport() if hasattr(widget, "viewport") else widget
+        self.panels[target] = name
+        self.painted[name] = 0
+        target.installEventFilter(self)
+
+    def rendered(self, decision_id: int) -> None:
+        self.current = decision_id
+        for target in self.panels:
+            target.update()
+
+    def eventFilter(self, obj, event) -> bool:
+        if event.type() == QEvent.Paint and obj in self.panels:
+            self.painted[self.panels[obj]] = self.current
+        return False
+
+    def settled(self) -> bool:
+        """Every visible panel has painted the decision it holds."""
+        return all(self.painted[name] == self.current for target, name in self.panels.items() if target.isVisible())
