@@ -91,3 +91,43 @@ def test_close_stops_a_running_job_and_waits(qtbot):
     assert not worker.running
     with pytest.raises(RuntimeError):
         worker.start()
+
+
+def test_a_job_faster_than_the_gui_leaves_its_timers_and_input_alive(qtbot):
+    # Live guidance makes decisions faster than a busy GUI thread draws them. Queued one by
+    # one, its records kept the GUI thread's event queue from ever emptying: paints went
+    # on, timers and clicks waited. Newest-only: one delivery pending at most, the last step kept.
+    from PySide6.QtCore import QTimer
+
+    flood = threading.Event()
+
+    def make(stop):
+        def job():
+            k = 0
+            while not should_stop(stop):
+                k += 1
+                yield Progress("step", step=k)
+                if k == 2000:
+                    flood.set()
+            yield Progress("done", step=k, result=k)
+            return k
+        return job()
+
+    worker = JobWorker(make, "flood", newest_step_only=True)
+    got, ticks = [], []
+    worker.progress.connect(lambda r: got.append(r.step))
+    done = []
+    worker.finished.connect(done.append)
+    timer = QTimer()
+    timer.timeout.connect(lambda: ticks.append(worker.running))
+    timer.start(20)
+    worker.start()
+    try:
+        qtbot.waitUntil(lambda: flood.is_set() and sum(ticks) >= 5, timeout=60_000)  # timers fire while it floods
+    finally:
+        worker.stop()
+    qtbot.waitUntil(lambda: bool(done), timeout=60_000)
+    timer.stop()
+    assert got == sorted(got) and len(got) < done[0]
+    assert worker.steps_replaced > 0
+    assert got[-1] <= done[0]

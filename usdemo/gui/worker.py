@@ -30,8 +30,18 @@ class JobWorker(QObject):
     # Emitted from the job's thread; connected queued, so the public signals fire in the GUI thread.
     _from_thread = Signal(str, object)
 
-    def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None):
+    def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None,
+                 newest_step_only: bool = False):
         super().__init__(parent)
+        # newest_step_only: "step" records are not queued one by one but kept in one slot, the
+        # newest replacing the last, with at most one delivery pending. A job faster than the
+        # GUI thread's handling of its records would otherwise keep the GUI thread's event queue
+        # from ever emptying: paints still happen, but input and timers wait behind it.
+        self.newest_step_only = newest_step_only
+        self._slot_lock = threading.Lock()
+        self._slot = None
+        self._slot_pending = False
+        self.steps_replaced = 0  # step records never delivered because a newer one took their place
         self._make_job = make_job
         self.name = name
         self.stop_flag = StopFlag()
@@ -75,6 +85,15 @@ class JobWorker(QObject):
                 except StopIteration as end:
                     result: Any = end.value
                     break
+                if self.newest_step_only and record.kind == "step":
+                    with self._slot_lock:
+                        self.steps_replaced += self._slot is not None
+                        self._slot = record
+                        if self._slot_pending:
+                            continue
+                        self._slot_pending = True
+                    self._from_thread.emit("slot", None)
+                    continue
                 self._from_thread.emit("progress", record)
         except Exception as exc:
             if not isinstance(exc, UsdemoError):
@@ -86,4 +105,10 @@ class JobWorker(QObject):
     def _deliver(self, what: str, value: object) -> None:
         if self._detached:
             return
+        if what == "slot":
+            with self._slot_lock:
+                value, self._slot, self._slot_pending = self._slot, None, False
+            if value is None:
+                return
+            what = "progress"
         {"progress": self.progress, "finished": self.finished, "failed": self.failed}[what].emit(value)

@@ -50,8 +50,8 @@ def test_a_burst_of_decisions_is_drawn_once_into_every_panel(qtbot, study):
     qtbot.waitExposed(view)
     made = _decisions(30)
     # What a busy GUI thread finds queued: 30 decisions at once. It draws the newest; none is drawn twice.
-    for d, image in made:
-        view._live_step(Progress("step", result=d, detail=(image, decision_view(d))))
+    for i, (d, image) in enumerate(made):
+        view._live_step(Progress("step", step=i + 1, result=d, detail=(image, decision_view(d))))
     view.render_timer.start()
     last = made[-1][0]
     qtbot.waitUntil(lambda: view.latest is None and view.ledger.settled(), timeout=TIMEOUT_MS)

@@ -71,7 +71,8 @@ class GuideView(QWidget):
         self.shown: dict | None = None  # decision_view of what is on screen
         self.decision = None
         self.live_times: deque[float] = deque(maxlen=1000)
-        self.live_q: deque[float] = deque(maxlen=LIVE_CURVE)
+        self.live_q: deque[tuple[int, float]] = deque(maxlen=LIVE_CURVE)  # (decision number, Q)
+        self.live_steps: deque[int] = deque(maxlen=1000)
         self.live_count = 0
         self.live_result = None
         self.latest = None  # live: the newest decision not drawn yet, (decision, image, view)
@@ -367,6 +368,7 @@ class GuideView(QWidget):
         sampler, n, seed, rate = c.sampler.currentText(), c.n.value(), c.seed.value(), c.rate.value()
         acquisition = session.acquisition
         self.live_times.clear()
+        self.live_steps.clear()
         self.live_q.clear()
         self.live_count, self.latest, self.decisions = 0, None, {}
         self.proposal_dots.setData([], [])
@@ -389,7 +391,7 @@ class GuideView(QWidget):
                 switch.close()
 
         self.notice.setText("")
-        self.worker = JobWorker(job, "live guidance", self)
+        self.worker = JobWorker(job, "live guidance", self, newest_step_only=True)
         self.worker.progress.connect(self._live_step)
         self.worker.finished.connect(self._live_done)
         self.worker.failed.connect(self._failed)
@@ -408,9 +410,11 @@ class GuideView(QWidget):
             return
         d = record.result
         image, v = record.detail
-        self.live_count += 1
+        self.skipped += max(0, record.step - self.live_count - 1)  # replaced in the worker before they got here
+        self.live_count = record.step
         self.live_times.append(time.monotonic())
-        self.live_q.append(d.current.q)
+        self.live_steps.append(record.step)
+        self.live_q.append((record.step, d.current.q))
         if self.latest is not None:
             self.skipped += 1
         self.latest = (d, image, v)
@@ -425,7 +429,8 @@ class GuideView(QWidget):
             return
         d, image, v = self.latest
         self.latest = None
-        self.q_curve.setData(np.arange(self.live_count - len(self.live_q), self.live_count) + 1, np.asarray(self.live_q))
+        curve = np.asarray(self.live_q, float)
+        self.q_curve.setData(curve[:, 0], curve[:, 1])
         self.show_decision(int(d.frame), d, image, v, live=True)
         self.frame_label.setText(f"live decision {d.frame + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
 
@@ -449,8 +454,9 @@ class GuideView(QWidget):
         return f"; OpenIGTLink on {host}:{port}, {switch.sent} sent"
 
     def live_rate(self) -> float:
-        t = list(self.live_times)[-20:]
-        return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+        """Decisions a second over the last few deliveries (each delivery says how many the loop has made)."""
+        t, k = list(self.live_times)[-20:], list(self.live_steps)[-20:]
+        return (k[-1] - k[0]) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
 
     def _live_done(self, result) -> None:
         self.worker = None

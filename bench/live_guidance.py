@@ -1,0 +1,316 @@
+"""Live guidance in the window: decisions/s, decision time, GUI input latency and memory, with the simulated rig running.
+
+    .venv/bin/python bench/live_guidance.py --seconds 60 --json bench/results/live-guidance.json
+        [--backbones small vgg16] [--beside] [--n 1000] [--rate 10]
+
+For each backbone it starts the app's window (offscreen) on a scratch study with the
+default simulated rig running, shows the Model tab's Guide view and turns on "Live on
+the rig" for ``--seconds``, while a thread posts a synthetic mouse click (press and
+release, timestamped when posted) on a button of the Guide view every 100 ms: the GUI
+input latency is the time from posting the press to the button's ``clicked``. It reports
+decisions/s, the decision time (p50/p95, ``Decision.seconds``), the click latency
+(p50/p95/max), the view's draws and skipped draws, and the process's resident memory at
+the 20th decision and at the end (growth, and growth per 1000 decisions). ``--beside``
+runs one CPU-bound process beside it for the whole run (the case of a busy machine).
+
+Each backbone runs in a fresh process (so memory is its own). The small preset's run is
+trained for two steps on a scratch phantom study; VGG-16's weights are the same run's
+rebuilt at VGG-16's size (untrained: the time of a decision does not depend on the
+weights). The load average (1, 5, 15 min) is recorded at the start and the end of every
+run: no figure means anything on a shared machine without it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout, whatever the venv was installed from
+
+WARM_DECISIONS = 20  # memory is measured from here: the first decisions allocate what every later one reuses
+CLICK_PERIOD_S = 0.1
+TICK_MS = 20
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def git_commit() -> tuple[str, bool]:
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                                    capture_output=True, text=True).stdout.strip())
+        return commit, dirty
+    except OSError:
+        return "", False
+
+
+def make_study(root: Path, backbone: str):
+    """A scratch study: two phantom recordings and one run of ``backbone`` (see the module docstring)."""
+    import torch
+
+    from usdemo.jobs import run_to_end
+    from usdemo.model import TrainConfig
+    from usdemo.model.checkpoint import load_checkpoint, save_checkpoint
+    from usdemo.model.data import Normalization
+    from usdemo.model.network import build_model
+    from usdemo.model.runs import train_job
+    from usdemo.sim.record import SimulateConfig, simulate_recording
+    from usdemo.study import Study
+
+    study = Study.open(root)
+    paths = []
+    for k in (1, 2):
+        path = study.recordings_dir / f"SIM-{k:02d}_scan.h5"
+        run_to_end(simulate_recording(path, SimulateConfig(subject=k, seconds=8.0, seed=k, size=(64, 64), video_fps=3.0,
+                                                           imu_hz=50.0, ft_hz=100.0)))
+        paths.append(str(path))
+    out = study.runs_dir / backbone
+    cfg = TrainConfig(data=paths, out=str(out), backbone="small", image_size=64, epochs=1, warm_start_epochs=0,
+                      batch_size=8, tensorboard=False, num_workers=0, val_subject="SIM-02", max_steps=2)
+    run_to_end(train_job(cfg))
+    if backbone != "small":
+        best = out / "best.pt"
+        ckpt = load_checkpoint(best)
+        arch = dict(ckpt["architecture"], backbone=backbone, image_size=None)
+        model = build_model(arch["variant"], backbone, float(arch.get("dropout", 0.5)),
+                            Normalization.from_dict(ckpt["normalization"]), None)
+        ckpt.update(architecture=arch, model={k: v.detach().clone() for k, v in model.state_dict().items()})
+        for key in ("format", "format_version", "software_version"):
+            ckpt.pop(key, None)
+        save_checkpoint(best, ckpt)
+        del model
+        torch.set_num_threads(torch.get_num_threads())
+    return study
+
+
+class Clicker:
+    """Posts a press and a release on ``button`` every CLICK_PERIOD_S from its own thread; the GUI thread timestamps clicked."""
+
+    def __init__(self, button):
+        self.button = button
+        self.posted: list[float] = []
+        self.clicked: list[float] = []
+        self.halt = threading.Event()
+        button.clicked.connect(lambda: self.clicked.append(time.monotonic()))
+        self.thread = threading.Thread(target=self._run, name="bench clicker", daemon=True)
+
+    def _run(self) -> None:
+        from PySide6.QtCore import QCoreApplication, QEvent, QPointF, Qt
+        from PySide6.QtGui import QMouseEvent
+
+        centre = QPointF(self.button.width() / 2, self.button.height() / 2)
+        while not self.halt.wait(CLICK_PERIOD_S):
+            # One click in flight at a time, as a person clicking and waiting would do.
+            if len(self.clicked) < len(self.posted):
+                continue
+            self.posted.append(time.monotonic())
+            for kind in (QEvent.MouseButtonPress, QEvent.MouseButtonRelease):
+                buttons = Qt.LeftButton if kind == QEvent.MouseButtonPress else Qt.NoButton
+                event = QMouseEvent(kind, centre, centre, Qt.LeftButton, buttons, Qt.NoModifier)
+                QCoreApplication.postEvent(self.button, event)
+
+    def latencies_ms(self) -> np.ndarray:
+        n = min(len(self.posted), len(self.clicked))
+        return 1e3 * (np.asarray(self.clicked[:n]) - np.asarray(self.posted[:n]))
+
+
+def say(text: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {text}", file=sys.stderr, flush=True)
+
+
+def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = None) -> dict:
+    os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    from PySide6.QtCore import QEventLoop, QTimer
+    from PySide6.QtWidgets import QApplication
+
+    from usdemo.gui.main_window import MainWindow
+
+    load_start = os.getloadavg()
+    scratch = tempfile.TemporaryDirectory(prefix="usdemo-live-bench-")
+    app = QApplication.instance() or QApplication([])
+    say(f"{backbone}: making the study")
+    study = make_study(Path(scratch.name) / "study", backbone)
+    say("starting the window")
+    rig = None
+    if video:  # a lighter simulated rig than the app's default
+        from usdemo.acquire.rig import simulated_config
+
+        size, fps = video.split("@")
+        w, h = (int(v) for v in size.split("x"))
+        rig = simulated_config(video_size=(w, h), video_fps=float(fps))
+    window = MainWindow(study, rig)
+    window.show()
+    view = window.model.guide
+    seen: list[float] = []
+    marks: dict = {}
+    clicks = lambda: clicker.clicked if clicker is not None else []  # noqa: E731
+    clicker = None
+
+    def spin(condition, timeout_s: float) -> bool:
+        """Run the window's own event loop until ``condition`` holds (checked every 50 ms) or ``timeout_s``."""
+        loop = QEventLoop()
+        end = time.monotonic() + timeout_s
+        said = [time.monotonic()]
+
+        def check():
+            if condition() or time.monotonic() > end:
+                loop.quit()
+            elif time.monotonic() - said[0] > 10:
+                said[0] = time.monotonic()
+                say(f"rig {window.acquire.session.state}, live {view.controls.live.isChecked()}, "
+                    f"{view.live_count} decisions, {len(clicks())} clicks of {len(clicker.posted) if clicker else 0} "
+                    f"(clicker alive {clicker is not None and clicker.thread.is_alive()}); {view.notice.text()}")
+
+        timer = QTimer()
+        timer.timeout.connect(check)
+        timer.start(50)
+        if not condition():
+            loop.exec()
+        timer.stop()
+        return condition()
+
+    if not spin(lambda: window.acquire.session.state == "running", 60):
+        raise SystemExit(f"the simulated rig did not start: {window.acquire.session.error}")
+    say("rig running; opening the Guide view")
+    window.show_tab("guide")
+    spin(lambda: view.worker is None and len(view.decisions) >= 1, 300)  # the view opens the run on a recording first
+    view.controls.n.setValue(n)
+    view.controls.rate.setValue(rate)
+
+    steps = [0]
+
+    def on_record(record):  # the records the view is handed (the newest of those made since the last one)
+        if record.kind == "step" and record.result is not None:
+            steps[0] = record.step
+            if "t" not in marks and record.step >= WARM_DECISIONS:
+                marks.update(t=time.monotonic(), rss=rss_mb(), renders=view.renders, skipped=view.skipped,
+                             step=record.step)
+            elif "t" in marks:
+                seen.append(record.result.seconds)
+
+    say("live on")
+    view.controls.live.setChecked(True)
+    if not spin(lambda: view.worker is not None and view.controls.live.isChecked() and view.rig_session.state == "running",
+                120):
+        raise SystemExit(f"live guidance did not start: {view.notice.text()}")
+    view.worker.progress.connect(on_record)
+    if not spin(lambda: "t" in marks, 300):
+        raise SystemExit(f"fewer than {WARM_DECISIONS} decisions in 300 s: {view.notice.text()}")
+    say(f"measuring for {seconds:g} s")
+    clicker = Clicker(view.controls.forward)
+    clicker.thread.start()
+    ticks: list[float] = []
+    ticker = QTimer()  # the event loop's own lateness: what any click or key would wait behind
+    ticker.timeout.connect(lambda: ticks.append(time.monotonic()))
+    ticker.start(TICK_MS)
+    stop_at = marks["t"] + seconds
+    spin(lambda: time.monotonic() >= stop_at, seconds + 30)
+    clicker.halt.set()
+    ticker.stop()
+    gaps = np.diff(np.asarray(ticks)) * 1e3 - TICK_MS if len(ticks) > 1 else np.zeros(0)
+    clicker.thread.join(1.0)
+    t_end, rss_end, count = time.monotonic(), rss_mb(), steps[0]
+    renders, skipped = view.renders - marks["renders"], view.skipped - marks["skipped"]
+    view.controls.live.setChecked(False)
+    spin(lambda: view.worker is None, 60)
+    lat = clicker.latencies_ms()
+    decided = np.asarray(seen) * 1e3  # of the decisions the view was handed
+    made = count - marks["step"]
+    threads = getattr(view, "threads", None)
+    window.close()
+    app.processEvents()
+    scratch.cleanup()
+    return {
+        "backbone": backbone, "n": n, "max_rate_hz": rate, "seconds": round(t_end - marks["t"], 2), "decisions": made,
+        "decisions_per_s": round(made / (t_end - marks["t"]), 3),
+        "decision_ms": {"p50": round(float(np.percentile(decided, 50)), 2), "p95": round(float(np.percentile(decided, 95)), 2)}
+        if len(decided) else None,
+        "gui_input_latency_ms": {"clicks": int(len(lat)), "p50": round(float(np.percentile(lat, 50)), 2),
+                                 "p95": round(float(np.percentile(lat, 95)), 2), "max": round(float(lat.max()), 2)}
+        if len(lat) else None,
+        "clicks_posted": len(clicker.posted), "clicks_unanswered": len(clicker.posted) - len(lat),
+        "event_loop_lateness_ms": {"ticks": int(len(ticks)), "expected_ticks": int(1e3 * (t_end - marks["t"]) / TICK_MS),
+                                   "p50": round(float(np.percentile(gaps, 50)), 2), "p95": round(float(np.percentile(gaps, 95)), 2),
+                                   "max": round(float(gaps.max()), 2)} if len(gaps) else None,
+        "draws": renders, "skipped_draws": skipped,
+        "rss_mb": {"at_warm": round(marks["rss"], 1), "end": round(rss_end, 1), "growth": round(rss_end - marks["rss"], 1),
+                   "growth_per_1000_decisions": round(1000 * (rss_end - marks["rss"]) / max(1, made), 1)},
+        "torch_intra_op_threads": threads,
+        "loadavg_start": [round(v, 2) for v in load_start], "loadavg_end": [round(v, 2) for v in os.getloadavg()],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="measured seconds per backbone, after the first decisions")
+    ap.add_argument("--json", metavar="OUT.json", help="write the figures here")
+    ap.add_argument("--backbones", nargs="+", default=["small", "vgg16"])
+    ap.add_argument("--n", type=int, default=1000, help="candidates per decision (default 1000, the paper's)")
+    ap.add_argument("--rate", type=float, default=10.0, help="the view's cap on decisions a second (default 10)")
+    ap.add_argument("--beside", action="store_true", help="run one CPU-bound process beside each run")
+    ap.add_argument("--video", metavar="WxH@FPS", help="the simulated rig's video (default: the app's simulated rig)")
+    ap.add_argument("--one", metavar="BACKBONE", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video)))
+        return 0
+    runs = []
+    for backbone in args.backbones:
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.beside else None
+        try:
+            done = subprocess.run([sys.executable, __file__, "--one", backbone, "--seconds", str(args.seconds),
+                                   "--n", str(args.n), "--rate", str(args.rate)] + (["--video", args.video] if args.video else []),
+                                  stdout=subprocess.PIPE, text=True)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+        if done.returncode != 0:
+            return done.returncode
+        run = json.loads(done.stdout.strip().splitlines()[-1])
+        run["cpu_bound_process_beside"] = bool(args.beside)
+        run["video"] = args.video or "the app's simulated rig"
+        runs.append(run)
+        d, g, m, e = run["decision_ms"], run["gui_input_latency_ms"], run["rss_mb"], run["event_loop_lateness_ms"]
+        clicks = f"click p50 {g['p50']:.0f} / p95 {g['p95']:.0f} ms ({g['clicks']} clicks)" if g else (
+            f"{run['clicks_posted']} clicks posted, none answered")
+        late = f"event loop late p50 {e['p50']:.0f} / p95 {e['p95']:.0f} / max {e['max']:.0f} ms" if e else "no timer tick"
+        print(f"{backbone:>6}{' +1 CPU hog' if args.beside else ''}: {run['decisions_per_s']:.1f} decisions/s, "
+              f"decision p50 {d['p50']:.0f} / p95 {d['p95']:.0f} ms, {clicks}, {late}, "
+              f"memory {m['growth']:+.1f} MB over {run['decisions']} decisions, "
+              f"load {run['loadavg_start'][0]:.2f} -> {run['loadavg_end'][0]:.2f}", flush=True)
+    commit, dirty = git_commit()
+    report = {"benchmark": "live_guidance", "commit": commit, "dirty": dirty, "cores": os.cpu_count(),
+              "affinity": len(os.sched_getaffinity(0)), "python": platform.python_version(),
+              "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "runs": runs}
+    if args.json:
+        path = Path(args.json)
+        old = json.loads(path.read_text()) if path.is_file() else None
+        if old and old.get("benchmark") == "live_guidance":  # quiet and beside runs go in one file
+            keep = [r for r in old["runs"] if (r["backbone"], r.get("cpu_bound_process_beside")) not in
+                    {(r2["backbone"], r2["cpu_bound_process_beside"]) for r2 in runs}]
+            report["runs"] = keep + runs
+        path.write_text(json.dumps(report, indent=1))
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
