@@ -122,3 +122,17 @@ def test_the_live_loop_says_where_no_frames_came_from_and_stops_after_n_decision
     assert len(run.decisions) == 3 and [d.frame for d in run.decisions] == [0, 1, 2]
     with pytest.raises(DeviceError, match="within 0.05 s from the test rig"):
         run_to_end(guide_acquisition(guide, Devices(frames=False), startup_timeout_s=0.05, no_frames="the test rig"))
+
+
+def test_a_frame_gets_the_same_proposal_whatever_frames_are_asked_with_it(tiny_run, tmp_path, capsys):
+    alone, together = tmp_path / "alone.json", tmp_path / "together.json"
+    rec = str(_recording(tiny_run))
+    assert main(["guide", str(tiny_run / "best.pt"), rec, "--frames", "12", "--n", "40", "--seed", "3",
+                 "--json", str(alone)]) == 0
+    assert main(["guide", str(tiny_run / "best.pt"), rec, "--frames", "10:13:1", "--n", "40", "--seed", "3",
+                 "--json", str(together)]) == 0
+    capsys.readouterr()
+    one = json.loads(alone.read_text())["decisions"][0]
+    same = [d for d in json.loads(together.read_text())["decisions"] if d["frame"] == 12][0]
+    for key in ("current", "proposed", "accepted", "evaluations"):
+        assert same[key] == one[key]

@@ -83,6 +83,7 @@ class Guide:
         self.scorer, self.sampler = scorer, sampler
         self.bound = bound or Bound()
         self.n = int(n)
+        self.seed = int(seed)
         self.rng = np.random.default_rng(seed)
 
     def decide(self, image: np.ndarray | None, quat_wxyz, wrench, *, context=None, frame: int | None = None,

@@ -77,7 +77,10 @@ def guide_recording(guide: Guide, path: str | Path, frames: str | None = None, s
             if not samples.valid[i]:
                 skipped.append(int(i))
                 continue
-            d = guide.decide(rec.frame(int(i)), samples.quat[i], samples.wrench[i], frame=int(i))
+            # A generator of its own per frame, seeded by the guide's seed: frame i gets the same
+            # proposal whatever other frames are asked for with it (and the same as the Guide view's).
+            d = guide.decide(rec.frame(int(i)), samples.quat[i], samples.wrench[i], frame=int(i),
+                             rng=np.random.default_rng(guide.seed))
             decisions.append(d)
             yield Progress("step", stage="guide", step=k + 1, steps=len(chosen),
                            metrics={"frame": int(i), "q": d.current.q, "q_proposed": d.proposed.q},
