@@ -155,6 +155,9 @@ def test_guide_view_overlays_equal_usdemo_guide(qtbot, study, tmp_path, capsys):
     assert heights[0] == pytest.approx(cli["proposed"]["wrench"][2], abs=1e-5)  # Fz first
     assert f"turn {view.shown['turn_deg']:.1f}°" in view.orientation.text.toPlainText()
     assert len(view.q_curve.getData()[0]) > 20 and view.labels_strip.image is not None
+    # Frames are numbered from 1 on screen, as in the Annotate tab: `--frames 17` is frame 18 here.
+    assert view.frame_label.text().startswith("frame 18 of ")
+    assert view.cursor.value() == 18 and view.q_curve.getData()[0].min() >= 1
 
 
 def test_live_guidance_on_the_simulated_rig_while_recording(qtbot, study, make_tab):

@@ -25,7 +25,8 @@ class GuideControls(QWidget):
         self.n.setToolTip("Candidates scored per decision (the paper: 1000)")
         self.seed = QSpinBox()
         self.seed.setRange(0, 2**31 - 1)
-        self.seed.setToolTip("Same run, frame and seed: the same proposal as `usdemo guide --seed`")
+        self.seed.setToolTip("Same run, frame and seed: the same proposal as `usdemo guide --seed` "
+                             "(frame k here is `--frames k-1` there: the command line counts from 0)")
         self.load = QPushButton("Open")
         self.back, self.forward = QPushButton("◀ step"), QPushButton("step ▶")
         self.play = QPushButton("Play")

@@ -19,6 +19,7 @@ from usdemo.jobs import Progress
 from usdemo.model import runs as core
 
 LIVE_GUIDANCE = "live guidance"  # how the view says it needs the rig's devices (RigSession.set_needed)
+# Frames are numbered from 1 on screen, as in the Annotate tab; `usdemo guide --frames` counts from 0.
 FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with something to read
 RENDER_MS = 30  # live: how often the view looks for a decision to draw (the newest; older ones are skipped)
 UNPAINTED_S = 0.5  # live: draw anyway when the last decision has not been painted for this long
@@ -112,6 +113,7 @@ class GuideView(QWidget):
         self.timeline.setBackground("w")
         self.timeline.setYRange(0, 1)
         self.timeline.setMaximumHeight(170)
+        self.timeline.setLabel("bottom", "frame (from 1)")
         self.q_curve = self.timeline.plot([], [], pen=pg.mkPen("#333", width=1.5))
         self.proposal_dots = pg.ScatterPlotItem(size=8, brush=pg.mkBrush("#1f77b4"), pen=None)
         self.timeline.addItem(self.proposal_dots)
@@ -206,7 +208,7 @@ class GuideView(QWidget):
         rgb[0, g.labels == 1] = (44, 160, 44)
         rgb[0, g.labels == 0] = (214, 39, 40)
         self.labels_strip.setImage(rgb, autoLevels=False)
-        self.labels_strip.setRect(0, 0, len(g.labels), 1)
+        self.labels_strip.setRect(0.5, 0, len(g.labels), 1)  # frame k (from 1) centred on k
         what = "annotators' merged labels" if g.label_source == "merged" else "phantom truth labels"
         self.labels_title.setText(f"Beneath: {what} (green good, red bad, grey undecided)")
 
@@ -219,7 +221,7 @@ class GuideView(QWidget):
         self.slider.setRange(0, self.guide.n_frames - 1)
         self.slider.blockSignals(False)
         self._labels()
-        self.q_curve.setData(frames[np.isfinite(q)], q[np.isfinite(q)])
+        self.q_curve.setData(frames[np.isfinite(q)] + 1, q[np.isfinite(q)])
         spread = np.arange(0, self.guide.n_frames, max(1, self.guide.n_frames // 20))
         self.first = [int(i) for i in spread if self.guide.valid(i)][:FIRST_DECISIONS]
         self.go_to(self.first.pop(0) if self.first else 0)
@@ -285,11 +287,11 @@ class GuideView(QWidget):
         self.slider.blockSignals(True)
         self.slider.setValue(frame)
         self.slider.blockSignals(False)
-        self.cursor.setValue(frame)
+        self.cursor.setValue(frame + 1)
         self.image.setImage(image, autoLevels=False, levels=(0, 255))
         if d is None:
             self.decision, self.shown = None, None
-            self.frame_label.setText(f"frame {frame}: no valid pose or force at this frame, so no proposal")
+            self.frame_label.setText(f"frame {frame + 1}: no valid pose or force at this frame, so no proposal")
             self.overlay.setText("no pose or force")
             self.gauge.set_values(math.nan, math.nan)
             return
@@ -298,13 +300,13 @@ class GuideView(QWidget):
         if not live:  # live decisions are not kept: the Q curve counts them
             self.decisions[frame] = d
             xs = sorted(self.decisions)
-            self.proposal_dots.setData(xs, [self.decisions[x].proposed.q for x in xs])
+            self.proposal_dots.setData([x + 1 for x in xs], [self.decisions[x].proposed.q for x in xs])
         self.gauge.set_values(v["q_current"], v["q_proposed"])
         move = (f"turn {v['turn_deg']:.1f}°, Fz {v['force_current'][0]:.1f} → {v['force_proposed'][0]:.1f} N"
                 if v["accepted"] else "stay: no candidate beats the current Q")
         self.overlay.setText(f"Q {v['q_current']:.2f} → {v['q_proposed']:.2f}\n{move}")
         self.overlay.setColor(q_colour(v["q_current"]))
-        self.frame_label.setText(f"frame {frame} of {self.guide.n_frames if self.guide else '-'}")
+        self.frame_label.setText(f"frame {frame + 1} of {self.guide.n_frames if self.guide else '-'}")
         self.info.setText(
             f"<b>Q now {v['q_current']:.3f}</b>, proposal {v['q_proposed']:.3f}<br>{move}<br>"
             f"sampler <b>{v['sampler']}</b>, N {v['n']}, {v['evaluations']} evaluations, "
