@@ -114,12 +114,18 @@ def test_a_job_faster_than_the_gui_leaves_its_timers_and_input_alive(qtbot):
         return job()
 
     worker = JobWorker(make, "flood", newest_step_only=True)
-    got, ticks = [], []
-    worker.progress.connect(lambda r: got.append(r.step))
-    done = []
+    got, ticks, done = [], [], []
+    worker.progress.connect(lambda r: got.append(("sent", r.step)) if r.kind == "step" else None)
     worker.finished.connect(done.append)
+
+    def tick():  # what the view's render timer does: take the newest step, if any
+        ticks.append(worker.running)
+        record = worker.take_step()
+        if record is not None:
+            got.append(record.step)
+
     timer = QTimer()
-    timer.timeout.connect(lambda: ticks.append(worker.running))
+    timer.timeout.connect(tick)
     timer.start(20)
     worker.start()
     try:
@@ -128,6 +134,5 @@ def test_a_job_faster_than_the_gui_leaves_its_timers_and_input_alive(qtbot):
         worker.stop()
     qtbot.waitUntil(lambda: bool(done), timeout=60_000)
     timer.stop()
-    assert got == sorted(got) and len(got) < done[0]
-    assert worker.steps_replaced > 0
-    assert got[-1] <= done[0]
+    assert got and all(isinstance(k, int) for k in got)  # no step record was sent through the event queue
+    assert got == sorted(got) and len(got) < done[0] and worker.steps_replaced > 0

@@ -33,14 +33,13 @@ class JobWorker(QObject):
     def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None,
                  newest_step_only: bool = False):
         super().__init__(parent)
-        # newest_step_only: "step" records are not queued one by one but kept in one slot, the
-        # newest replacing the last, with at most one delivery pending. A job faster than the
-        # GUI thread's handling of its records would otherwise keep the GUI thread's event queue
-        # from ever emptying: paints still happen, but input and timers wait behind it.
+        # newest_step_only: "step" records are not sent at all but kept in one slot, the newest
+        # replacing the last, for the view to take (take_step) when it is ready to draw. A job
+        # faster than the GUI thread's handling of its records would otherwise keep the GUI
+        # thread's event queue from ever emptying: paints still happen, input and timers wait.
         self.newest_step_only = newest_step_only
         self._slot_lock = threading.Lock()
         self._slot = None
-        self._slot_pending = False
         self.steps_replaced = 0  # step records never delivered because a newer one took their place
         self._make_job = make_job
         self.name = name
@@ -62,6 +61,12 @@ class JobWorker(QObject):
     def stop(self, reason: str = "stopped by user") -> None:
         """Ask the job to stop at its next step; it then finishes with what it did."""
         self.stop_flag.set(reason)
+
+    def take_step(self):
+        """With ``newest_step_only``: the newest step record not taken yet, or None."""
+        with self._slot_lock:
+            record, self._slot = self._slot, None
+        return record
 
     def detach(self) -> None:
         """Deliver nothing more: a view that has moved on to another job must not hear this one end."""
@@ -89,10 +94,6 @@ class JobWorker(QObject):
                     with self._slot_lock:
                         self.steps_replaced += self._slot is not None
                         self._slot = record
-                        if self._slot_pending:
-                            continue
-                        self._slot_pending = True
-                    self._from_thread.emit("slot", None)
                     continue
                 self._from_thread.emit("progress", record)
         except Exception as exc:
@@ -105,10 +106,4 @@ class JobWorker(QObject):
     def _deliver(self, what: str, value: object) -> None:
         if self._detached:
             return
-        if what == "slot":
-            with self._slot_lock:
-                value, self._slot, self._slot_pending = self._slot, None, False
-            if value is None:
-                return
-            what = "progress"
         {"progress": self.progress, "finished": self.finished, "failed": self.failed}[what].emit(value)

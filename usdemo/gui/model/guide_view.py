@@ -423,8 +423,18 @@ class GuideView(QWidget):
         self._render_latest()
 
     def _render_latest(self) -> None:
-        """Draw the newest decision, unless the panels have not yet painted the last one (then it waits)."""
+        """Draw the newest decision, unless the panels have not yet painted the last one (then it waits).
+
+        Live, the render timer takes the newest decision from the worker itself: the loop's
+        thread sends the GUI thread nothing per decision, so however fast it decides, the
+        GUI thread's queue holds only what the window itself needs (input, paints, timers).
+        """
         self._igtl_state()
+        if self.latest is None and self.worker is not None and self.worker.newest_step_only:
+            record = self.worker.take_step()
+            if record is not None:
+                self._live_step(record)
+                return
         if self.latest is None:
             return
         if not self.ledger.settled() and time.monotonic() - self.last_render < UNPAINTED_S:
@@ -461,6 +471,9 @@ class GuideView(QWidget):
         return (k[-1] - k[0]) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
 
     def _live_done(self, result) -> None:
+        last = self.worker.take_step() if self.worker is not None else None
+        if last is not None:
+            self._live_step(last)
         self.worker = None
         self.render_timer.stop()
         self._render_latest_now()
