@@ -196,7 +196,7 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
 
     steps = [0]
 
-    def on_record(record):  # the records the view is handed (the newest of those made since the last one)
+    def on_record(record):  # the records the view takes (the newest of those made since it last took one)
         if record.kind == "step" and record.result is not None:
             steps[0] = record.step
             if "t" not in marks and record.step >= WARM_DECISIONS:
@@ -210,7 +210,13 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     if not spin(lambda: view.worker is not None and view.controls.live.isChecked() and view.rig_session.state == "running",
                 120):
         raise SystemExit(f"live guidance did not start: {view.notice.text()}")
-    view.worker.progress.connect(on_record)
+    drawn = view._live_step  # every decision the view takes from the live loop passes here
+
+    def hooked(record):
+        on_record(record)
+        drawn(record)
+
+    view._live_step = hooked
     if not spin(lambda: "t" in marks, 300):
         raise SystemExit(f"fewer than {WARM_DECISIONS} decisions in 300 s: {view.notice.text()}")
     say(f"measuring for {seconds:g} s")

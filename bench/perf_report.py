@@ -219,6 +219,51 @@ def annotate_section(report: dict, before: dict | None = None, default_decoder: 
     return out
 
 
+LIVE_GOALS = {"small": 10.0, "vgg16": 2.0}  # decisions/s on 2 cores with the simulated rig running
+LIVE_LATENCY_GOAL_MS = 100.0
+LIVE_MEMORY_GOAL_MB = 5.0  # per 1000 decisions
+
+
+def _vs(value: float, goal: float, load: float, higher: bool = True) -> str:
+    """A figure against its goal, never without the load it was measured at."""
+    met = value >= goal if higher else value <= goal
+    return f"{'meets' if met else 'misses'} {goal:g} at load {load:.1f}"
+
+
+def live_section(report: dict) -> list[str]:
+    out = ["### Live guidance in the window (`bench/live_guidance.py`)", ""]
+    out.append("The app's window offscreen with the simulated rig running and the Guide view shown, live guidance "
+               "on for the seconds given after its first 20 decisions; a thread posts a synthetic click on a button "
+               "of the view every 100 ms (one in flight at a time) and the latency is posting to `clicked`; the "
+               "event loop's lateness is how late a 20 ms timer fires. Decision times are those of the decisions "
+               "the view drew. Memory is the process's resident set, from the 20th decision to the end. Goals "
+               "(2 cores): small preset >= 10 decisions/s, VGG-16 >= 2, click p95 <= 100 ms, memory <= 5 MB per "
+               "1000 decisions; each is said met or missed at the load average (1 min) of its run, which on this "
+               "shared machine is far above the 1-2 the goals assume.")
+    m = report
+    out += ["", f"Run of {m['time_utc']}, commit `{m['commit'][:10]}`{' (with uncommitted changes)' if m.get('dirty') else ''}, "
+            f"{m['cores']} cores.", ""]
+    out.append("| backbone | CPU hog beside | load (start -> end) | decisions/s | decision p50 / p95 | clicks | "
+               "click p50 / p95 / max | timer late p95 | memory | torch threads |")
+    out.append("|---|---|---|---|---|---:|---|---:|---|---:|")
+    for r in m["runs"]:
+        load = max(r["loadavg_start"][0], r["loadavg_end"][0])
+        g, e, mem = r["gui_input_latency_ms"], r.get("event_loop_lateness_ms"), r["rss_mb"]
+        rate_goal = LIVE_GOALS.get(r["backbone"])
+        rate = f"{r['decisions_per_s']:.1f}" + (f" ({_vs(r['decisions_per_s'], rate_goal, load)})" if rate_goal else "")
+        clicks = (f"{g['p50']:.0f} / {g['p95']:.0f} / {g['max']:.0f} ms ({_vs(g['p95'], LIVE_LATENCY_GOAL_MS, load, False)})"
+                  if g else "none answered")
+        memory = (f"{mem['growth']:+.1f} MB over {r['decisions']} ({mem['growth_per_1000_decisions']:+.0f} MB per 1000: "
+                  f"{_vs(mem['growth_per_1000_decisions'], LIVE_MEMORY_GOAL_MB, load, False)})")
+        late = f"{e['p95']:.0f} ms" if e else "-"
+        out.append(f"| {r['backbone']} | {'yes' if r.get('cpu_bound_process_beside') else 'no'} "
+                   f"| {r['loadavg_start'][0]:.1f} -> {r['loadavg_end'][0]:.1f} | {rate} "
+                   f"| {r['decision_ms']['p50']:.0f} / {r['decision_ms']['p95']:.0f} ms | {r.get('clicks_posted', '-')} "
+                   f"| {clicks} | {late} | {memory} "
+                   f"| {r.get('torch_intra_op_threads')} |")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", type=Path, default=ROOT / "bench" / "results")
@@ -238,6 +283,9 @@ def main() -> int:
         lines += annotate_section(json.loads(annotate.read_text()),
                                   json.loads(before.read_text()) if before.exists() else None,
                                   default_decoder()) + [""]
+    live = args.results / "live-guidance.json"
+    if live.exists():
+        lines += live_section(json.loads(live.read_text())) + [""]
     lines.append(END)
     text = args.doc.read_text(encoding="utf-8")
     block = "\n".join(lines)
