@@ -205,3 +205,32 @@ def test_ablation_launch_watch_table_and_chart(qtbot, study):
     assert view.log.count() == 12 and view.progress.value() == 12
     assert [view.table.item(r, 0).text() for r in range(view.table.rowCount())] == ["Net1", "Net2", "Net3", "Net4"]
     assert view.chart.pixmap() is not None and not view.chart.pixmap().isNull()
+
+
+def test_quitting_during_a_training_asks_first(qtbot, study, monkeypatch):
+    from PySide6.QtWidgets import QMessageBox
+
+    from usdemo.gui.main_window import MainWindow
+
+    window = MainWindow(study, autostart=False)
+    qtbot.addWidget(window)
+    window.show()
+    _tiny(window.model.train.form, epochs=50)
+    window.show_tab("model")
+    qtbot.mouseClick(window.model.train.train_button, Qt.LeftButton)
+    assert window.model.train.worker is not None
+    asked = []
+
+    def answer(reply):
+        def question(parent, title, text, *args, **kwargs):
+            asked.append((title, text))
+            return reply
+        return question
+
+    monkeypatch.setattr(QMessageBox, "question", answer(QMessageBox.No))
+    assert not window.close()  # No: the window stays, the training goes on
+    assert window.isVisible() and window.model.train.worker is not None
+    assert asked and asked[0][0] == "Stop the training?" and "last.pt" in asked[0][1]
+    monkeypatch.setattr(QMessageBox, "question", answer(QMessageBox.Yes))
+    assert window.close()
+    assert window.model.train.worker is None

@@ -76,5 +76,20 @@ class ModelTab(QWidget):
         self.train.refresh()
         self.guide.set_study(self.study)
 
+    def may_close(self) -> bool:
+        """Asked before the window closes: a running training or ablation is stopped only if the user says so."""
+        running = [what for what, view in (("a training", self.train), ("an ablation", self.ablation))
+                   if view.worker is not None]
+        if not running:
+            return True
+        from PySide6.QtWidgets import QMessageBox
+
+        answer = QMessageBox.question(
+            self, "Stop the training?",
+            f"{' and '.join(running).capitalize()} is running. Stop it and quit? What it has finished stays in "
+            "its run folder (last.pt).",
+            QMessageBox.Yes | QMessageBox.No, QMessageBox.No)
+        return answer == QMessageBox.Yes
+
     def shutdown(self) -> bool:
         return all([self.train.shutdown(), self.runs.shutdown(), self.ablation.shutdown(), self.guide.shutdown()])
