@@ -164,3 +164,23 @@ def test_a_failed_write_leaves_no_partial_line(store, ref, monkeypatch):
         monkeypatch.setattr(journal, "_write_all", real)
         labels.set_range(5, 10, 0)
     assert store.read(ref, "alice").counts() == {"good": 5, "bad": 5, "labelled": 10, "total": 200}
+
+
+def test_no_decision_by_someone_whose_own_vote_is_in_the_count(store, ref):
+    from usdemo.annotate.journal import LabelError
+
+    with store.open(ref, "cy") as votes:
+        votes.set_range(22, 40, 0)  # cy voted 0 on frames 23-40 (from 1)
+    decisions = store.open(ref, "cy", "adjudicator")
+    try:
+        with pytest.raises(LabelError, match="cy voted on frames 23-40 as an annotator"):
+            decisions.set_range(20, 45, 1)
+        assert decisions.set_range(45, 50, 1) is not None  # where she did not vote, she may decide
+        assert decisions.clear_range(45, 50) is not None
+    finally:
+        decisions.close()
+    chief = store.open(ref, "chief", "adjudicator")
+    try:
+        assert chief.set_range(22, 40, 1) is not None  # someone with no vote there decides
+    finally:
+        chief.close()

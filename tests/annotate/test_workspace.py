@@ -49,6 +49,12 @@ def test_review_edits_the_decisions_and_saves_the_merge(study):
         ws.start_review()
     ws.set_annotator("ana")
     ws.editable_session().label(BAD, advance=False)
+    # ana's own vote is in the count here: she may not decide this frame (the store refuses it).
+    ws.start_review()
+    with pytest.raises(UsdemoError, match="ana voted on frame"):
+        ws.editable_session().label(GOOD, advance=False)
+    ws.stop_review()
+    ws.set_annotator("chief")
     said = ws.start_review()
     assert said.startswith("review mode") and "not blind" in said
     assert ws.session is ws.adjudication and ws.review_mode

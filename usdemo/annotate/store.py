@@ -106,6 +106,7 @@ class AnnotatorLabels:
                 ) from None
         self._ops = ops
         self.on_change = Event()
+        self.own_votes = None  # for an adjudicator: a function giving her own votes as an annotator (or None)
 
     name = property(lambda self: self.header.annotator)
     role = property(lambda self: self.header.role)
@@ -158,6 +159,7 @@ class AnnotatorLabels:
             runs = check_runs(runs, self.n_frames)
         except ValueError as exc:
             raise LabelError(str(exc)) from None
+        self._refuse_own_disputes(runs)
         edit = Edit(op_id=journal.next_op_id, kind=kind, runs=runs, source=source)
         if not edit.changes(self._history.labels):
             return None
@@ -168,6 +170,23 @@ class AnnotatorLabels:
         self._history.do(edit)
         self.on_change.emit(*edit.span)
         return edit.op_id
+
+    def _refuse_own_disputes(self, runs) -> None:
+        """No decision by someone whose own vote is in the count (docs/annotation.md), enforced here, not only in a view."""
+        if self.role != "adjudicator" or self.own_votes is None:
+            return
+        votes = self.own_votes()
+        if votes is None:
+            return
+        for start, stop, value in runs:
+            if value == ABSENT:
+                continue
+            voted = np.flatnonzero(np.asarray(votes[start:stop]) != ABSENT)
+            if len(voted):
+                first, last = start + int(voted[0]) + 1, start + int(voted[-1]) + 1
+                where = f"frame {first}" if first == last else f"frames {first}-{last}"
+                raise LabelError(f"{self.name} voted on {where} as an annotator, so cannot decide there: "
+                                 "a decision must come from someone whose own vote is not in the count")
 
     def set_range(self, start: int, stop: int, value: int, source: str | None = None) -> int | None:
         """Label frames ``[start, stop)`` with 1 or 0; returns the op id (None if nothing changed)."""
@@ -271,10 +290,15 @@ class LabelStore:
         path = self.journal_path(ref.session_id, name, role)
         journal = Journal.open(path, self._header(ref, name, role))
         try:
-            return AnnotatorLabels(path, journal.header, journal.ops, journal)
+            labels = AnnotatorLabels(path, journal.header, journal.ops, journal)
         except BaseException:
             journal.close()
             raise
+        if role == "adjudicator":
+            own = self.journal_path(ref.session_id, name, "annotator")
+            # Read at each decision: she may vote (in another window) after opening her decisions.
+            labels.own_votes = lambda: self.read(ref, name, "annotator").labels if own.is_file() else None
+        return labels
 
     def read(self, ref: RecordingRef, name: str, role: str = "annotator") -> AnnotatorLabels:
         """``name``'s labels, read-only (no lock taken; safe while they label)."""
