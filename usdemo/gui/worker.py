@@ -4,7 +4,7 @@ A :class:`JobWorker` takes a function that makes the job from a stop flag, runs 
 generator in a thread of its own and re-emits what it yields in the GUI thread:
 ``progress(Progress)`` for every record, then exactly one of ``finished(result)`` or
 ``failed(message)`` (the one-line message a user sees; a bug's traceback goes to the
-log). :meth:`stop` asks the job to stop at its next step (it then finishes with what it
+log). :meth:`detach` makes it silent from then on; :meth:`stop` asks the job to stop at its next step (it then finishes with what it
 did); :meth:`close` stops it and waits for the thread, for a tab that is closing.
 """
 
@@ -30,12 +30,22 @@ class JobWorker(QObject):
     # Emitted from the job's thread; connected queued, so the public signals fire in the GUI thread.
     _from_thread = Signal(str, object)
 
-    def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None):
+    def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None,
+                 newest_step_only: bool = False):
         super().__init__(parent)
+        # newest_step_only: "step" records are not sent at all but kept in one slot, the newest
+        # replacing the last, for the view to take (take_step) when it is ready to draw. A job
+        # faster than the GUI thread's handling of its records would otherwise keep the GUI
+        # thread's event queue from ever emptying: paints still happen, input and timers wait.
+        self.newest_step_only = newest_step_only
+        self._slot_lock = threading.Lock()
+        self._slot = None
+        self.steps_replaced = 0  # step records never delivered because a newer one took their place
         self._make_job = make_job
         self.name = name
         self.stop_flag = StopFlag()
         self._thread: threading.Thread | None = None
+        self._detached = False
         self._from_thread.connect(self._deliver, Qt.QueuedConnection)
 
     @property
@@ -51,6 +61,17 @@ class JobWorker(QObject):
     def stop(self, reason: str = "stopped by user") -> None:
         """Ask the job to stop at its next step; it then finishes with what it did."""
         self.stop_flag.set(reason)
+
+    def take_step(self):
+        """With ``newest_step_only``: the newest step record not taken yet, or None."""
+        with self._slot_lock:
+            record, self._slot = self._slot, None
+        return record
+
+    def detach(self) -> None:
+        """Deliver nothing more: a view that has moved on to another job must not hear this one end."""
+        self._detached = True
+        self.stop("no longer wanted")
 
     def close(self, timeout: float | None = 10.0) -> bool:
         """Stop the job and wait for its thread; True when it has ended."""
@@ -69,6 +90,11 @@ class JobWorker(QObject):
                 except StopIteration as end:
                     result: Any = end.value
                     break
+                if self.newest_step_only and record.kind == "step":
+                    with self._slot_lock:
+                        self.steps_replaced += self._slot is not None
+                        self._slot = record
+                    continue
                 self._from_thread.emit("progress", record)
         except Exception as exc:
             if not isinstance(exc, UsdemoError):
@@ -78,4 +104,6 @@ class JobWorker(QObject):
         self._from_thread.emit("finished", result)
 
     def _deliver(self, what: str, value: object) -> None:
+        if self._detached:
+            return
         {"progress": self.progress, "finished": self.finished, "failed": self.failed}[what].emit(value)
