@@ -35,8 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # this checkout, whatever the venv was installed from
+from _common import ROOT, git_commit  # noqa: E402  (this checkout's usdemo first on sys.path)
 
 WARM_DECISIONS = 20  # memory is measured from here: the first decisions allocate what every later one reuses
 CLICK_PERIOD_S = 0.1
@@ -49,16 +48,6 @@ def rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return float("nan")
-
-
-def git_commit() -> tuple[str, bool]:
-    try:
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True).stdout.strip())
-        return commit, dirty
-    except OSError:
-        return "", False
 
 
 def make_study(root: Path, backbone: str):
@@ -302,8 +291,8 @@ def main() -> int:
               f"decision p50 {d['p50']:.0f} / p95 {d['p95']:.0f} ms, {clicks}, {late}, "
               f"memory {m['growth']:+.1f} MB over {run['decisions']} decisions, "
               f"load {run['loadavg_start'][0]:.2f} -> {run['loadavg_end'][0]:.2f}", flush=True)
-    commit, dirty = git_commit()
-    report = {"benchmark": "live_guidance", "commit": commit, "dirty": dirty, "cores": os.cpu_count(),
+    found = git_commit()
+    report = {"benchmark": "live_guidance", "commit": found["commit"], "dirty": found["dirty"], "cores": os.cpu_count(),
               "affinity": len(os.sched_getaffinity(0)), "python": platform.python_version(),
               "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "runs": runs}
     if args.json:
