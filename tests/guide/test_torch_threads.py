@@ -33,6 +33,6 @@ def test_usdemo_guide_takes_threads(tiny_run, capsys):
         assert torch.get_num_threads() == available_cores()
     finally:
         torch.set_num_threads(before)
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="^2$"):  # argparse's usage error
         main(["guide", str(tiny_run / "best.pt"), str(rec), "--threads", "0"])
     assert "--threads: must be >= 1" in capsys.readouterr().err
