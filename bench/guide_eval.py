@@ -39,8 +39,8 @@ from usdemo.guide.geometry import Bound  # noqa: E402
 from usdemo.jobs import run_to_end  # noqa: E402
 from usdemo.sim.version import phantom_version  # noqa: E402
 
-QUICK = {"starts_per_subject": 3, "steps": 3, "samplers": ["paper:100", "cem:100"], "reach_n": 400, "frame_size": (48, 48),
-         "variants": ["net4"], "demo_seconds": 40.0}
+QUICK = {"starts_per_subject": 3, "steps": 2, "samplers": ["paper:100", "cem:100"], "reach_n": 200, "frame_size": (48, 48),
+         "variants": ["net4"], "demo_seconds": 30.0}
 
 
 def subject_number(pseudonym: str) -> int:

@@ -1,4 +1,4 @@
-"""The published set from its one command (bench/publish.py) at the --quick size, end to end, and resumed."""
+"""The published set from its one command (bench/publish.py) at the --quick size, end to end; guide-eval resumed."""
 
 import json
 import os
@@ -18,7 +18,7 @@ def _run(*args, cwd):
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_quick_published_set_end_to_end_then_resumed(tmp_path):
+def test_quick_published_set_end_to_end(tmp_path):
     cache, docs = tmp_path / "cache", tmp_path / "docs"
     run = _run(ROOT / "bench" / "publish.py", "--quick", "--jobs", "1", "--cache", cache, "--docs", docs, cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-3000:]
@@ -34,12 +34,13 @@ def test_quick_published_set_end_to_end_then_resumed(tmp_path):
     assert all(m["all"]["ci95"] is not None for m in g["methods"])
     md = (docs / "guidance.md").read_text()
     assert "random-accept" in md and "Wilson" in md and "<!-- guidance:begin" in (docs / "performance.md").read_text()
-    # resumed: every model and fold is read back, nothing trained or evaluated again, the same figures
-    again = _run(ROOT / "bench" / "publish.py", "--quick", "--jobs", "1", "--cache", cache, "--docs", docs, cwd=tmp_path)
-    assert again.returncode == 0, again.stderr[-3000:]
-    assert "test balanced accuracy" not in again.stdout and "read back" in again.stdout
-    assert json.loads((docs / "results.json").read_text())["per_subject"] == doc["per_subject"]
-    assert json.loads((docs / "guidance.json").read_text())["methods"] == g["methods"]
+    # resumed: the guide-eval folds are read back from their cache, the same figures (the ablation's read-back is
+    # tests/model/test_cli.py's)
+    ablation = next(cache.glob("ablation-*"))
+    again = _run(ROOT / "bench" / "guide_eval.py", "--quick", "--ablation", ablation, "--json", tmp_path / "again.json",
+                 cwd=tmp_path)
+    assert again.returncode == 0 and again.stdout.count("read back") == 2, again.stderr[-3000:]
+    assert json.loads((tmp_path / "again.json").read_text())["methods"] == g["methods"]
 
 
 def test_quick_refuses_the_published_docs():

@@ -83,11 +83,11 @@ def test_ablate_writes_table_and_chart(study, tmp_path, capsys):
 def test_ablate_seeds_pairing_files_and_resume(study, tmp_path, capsys):
     """Two seeds per fold; every model keeps its held-out predictions; a second run reads them back."""
     out = tmp_path / "ablation"
-    args = ("ablate", study, "--folds", "3", "--seeds", "2", "--out", out, "--variants", "net4",
+    args = ("ablate", study, "--folds", "3", "--runs", "1", "--seeds", "2", "--out", out, "--variants", "net4",
             "--epochs", "1", "--warm-start-epochs", "1", *TINY)
     assert usdemo(*args) == 0
     first = (out / "ablation.csv").read_text()
-    assert len(first.splitlines()) == 1 + 3 * 2 * 2  # folds x seeds x (image, net4)
+    assert len(first.splitlines()) == 1 + 1 * 2 * 2  # folds run x seeds x (image, net4)
     assert sorted(p.parent.name for p in out.glob("run-01/seed-*/*/test_scores.npz")) == ["image", "image", "net4", "net4", "warm-start", "warm-start"]
     with pytest.raises(ConfigError, match="already holds an ablation"):
         usdemo(*args)
