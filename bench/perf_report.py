@@ -262,6 +262,25 @@ def live_section(report: dict) -> list[str]:
     return out
 
 
+CRASH_GOAL_MS = 1000.0  # p99 of what a SIGKILL loses, with two CPU-bound processes beside
+
+
+def crash_section(report: dict) -> list[str]:
+    m, inp = report["machine"], report["inputs"]
+    loads = m.get("load_avg_per_trial") or [m["load_avg"][0]]
+    out = ["### What a crash loses (`bench/crash_loss.py`)", "",
+           f"{inp['trials']} recordings through the simulated rig ({inp['video_size']} at {inp['video_fps']:g} fps), each "
+           f"SIGKILLed at a random moment with {m.get('cpu_bound_beside', inp.get('load', 0))} CPU-bound process(es) "
+           f"beside; loss = kill time - host time of the stream's last sample in the crashed file. Commit "
+           f"`{report['git_commit'][:10]}`, {m['cpus']} CPUs, load average (1 min) {min(loads):.1f} to {max(loads):.1f} "
+           "over the trials. Goal: p99 <= 1 s.", "",
+           "| stream | p50 | p90 | p99 | max | goal |", "|---|---|---|---|---|---|"]
+    for name, st in report["summary"].items():
+        out.append(f"| {name} | {st['p50_ms']:.0f} ms | {st['p90_ms']:.0f} ms | {st['p99_ms']:.0f} ms | {st['max_ms']:.0f} ms "
+                   f"| {_vs(st['p99_ms'], CRASH_GOAL_MS, max(loads), False)} |")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", type=Path, default=ROOT / "bench" / "results")
@@ -281,6 +300,9 @@ def main() -> int:
         lines += annotate_section(json.loads(annotate.read_text()),
                                   json.loads(before.read_text()) if before.exists() else None,
                                   default_decoder()) + [""]
+    crash = args.results / "crash-loss.json"
+    if crash.exists():
+        lines += crash_section(json.loads(crash.read_text())) + [""]
     live = args.results / "live-guidance.json"
     if live.exists():
         lines += live_section(json.loads(live.read_text())) + [""]
