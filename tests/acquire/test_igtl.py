@@ -50,7 +50,12 @@ def _all_sent_arrived(twin, stream, samples):
     """Every message the twin sent after the first one received, and nothing else,
     arrived in order (the twin may itself give up frames when the machine is loaded)."""
     seqs = [s.seq for s in samples]
-    sent = [i for i in twin.recent_sent[stream] if seqs[0] <= i <= seqs[-1]]
+    # the twin notes a message as sent after its send returns, and a loaded machine may run the
+    # receiver first: wait until the last one arrived is noted before comparing
+    deadline = time.monotonic() + 5.0
+    while seqs[-1] not in twin.recent_sent[stream] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sent = [i for i in list(twin.recent_sent[stream]) if seqs[0] <= i <= seqs[-1]]
     return seqs == sent
 
 def test_video_and_pose_views_share_one_connection(scan):
