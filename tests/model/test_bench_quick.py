@@ -18,7 +18,7 @@ def _run(*args, cwd):
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_quick_published_set_end_to_end(tmp_path):
+def test_quick_published_set_end_to_end(tmp_path, capsys):
     cache, docs = tmp_path / "cache", tmp_path / "docs"
     run = _run(ROOT / "bench" / "publish.py", "--quick", "--jobs", "1", "--cache", cache, "--docs", docs, cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-3000:]
@@ -37,12 +37,17 @@ def test_quick_published_set_end_to_end(tmp_path):
     # resumed: the guide-eval folds are read back from their cache, the same figures (the ablation's read-back is
     # tests/model/test_cli.py's)
     ablation = next(cache.glob("ablation-*"))
-    again = _run(ROOT / "bench" / "guide_eval.py", "--quick", "--ablation", ablation, "--json", tmp_path / "again.json",
-                 cwd=tmp_path)
-    assert again.returncode == 0 and again.stdout.count("read back") == 2, again.stderr[-3000:]
+    sys.path.insert(0, str(ROOT / "bench"))
+    import guide_eval  # in this process: no second start of torch
+
+    assert guide_eval.main(["--quick", "--ablation", str(ablation), "--json", str(tmp_path / "again.json")]) == 0
+    assert capsys.readouterr().out.count("read back") == 2
     assert json.loads((tmp_path / "again.json").read_text())["methods"] == g["methods"]
 
 
-def test_quick_refuses_the_published_docs():
-    run = _run(ROOT / "bench" / "publish.py", "--quick", cwd=ROOT)
-    assert run.returncode != 0 and "--quick writes smoke figures" in run.stderr
+def test_quick_refuses_the_published_docs(capsys):
+    sys.path.insert(0, str(ROOT / "bench"))
+    import publish
+
+    with pytest.raises(SystemExit, match="--quick writes smoke figures"):
+        publish.main(["--quick"])
