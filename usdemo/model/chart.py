@@ -29,14 +29,8 @@ def _text(img, text, org, scale=0.5, colour=INK, thickness=1, anchor="left"):
     return w, h
 
 
-def bar_chart(groups: list[str], series: dict[str, tuple[list[float], list[float]]], path: str | Path,
-              title: str = "", ylabel: str = "accuracy", y_range: tuple[float, float] = (0.0, 1.0),
-              references: dict[str, list[float | None]] | None = None, reference_label: str = "paper",
-              size=(960, 540)) -> Path:
-    """``series``: name -> (means, stds), one value per group; NaN draws no bar.
-    ``references``: series name -> one value (or None) per group, drawn as a hollow
-    diamond on that series' bar and named ``reference_label`` in the legend."""
-    references = references or {}
+def _canvas(size, title: str, ylabel: str, y_range, tick_format: str = "{:.1f}", title_scale: float = 0.65):
+    """A white image with the y grid, axes, title and vertical y label drawn: (img, ypix, (x0, x1, y0, y1))."""
     width, height = size
     img = np.full((height, width, 3), 255, np.uint8)
     left, right, top, bottom = 80, 30, 60, 90
@@ -50,11 +44,11 @@ def bar_chart(groups: list[str], series: dict[str, tuple[list[float], list[float
         v = lo + (hi - lo) * k / 10
         y = ypix(v)
         cv2.line(img, (x0, y), (x1, y), GRID, 1)
-        _text(img, f"{v:.1f}", (x0 - 8, y + 5), 0.45, anchor="right")
+        _text(img, tick_format.format(v), (x0 - 8, y + 5), 0.45, anchor="right")
     cv2.line(img, (x0, y0), (x1, y0), INK, 1)
     cv2.line(img, (x0, y0), (x0, y1), INK, 1)
     if title:
-        _text(img, title, (width // 2, 32), 0.65, thickness=2, anchor="center")
+        _text(img, title, (width // 2, 32), title_scale, thickness=2, anchor="center")
     # y label, vertical: drawn on its own canvas, then rotated into place
     (tw, th), _ = cv2.getTextSize(ylabel, FONT, 0.5, 1)
     label = np.full((th + 8, tw + 4, 3), 255, np.uint8)
@@ -62,6 +56,27 @@ def bar_chart(groups: list[str], series: dict[str, tuple[list[float], list[float
     label = cv2.rotate(label, cv2.ROTATE_90_COUNTERCLOCKWISE)
     ly = (y0 + y1) // 2 - label.shape[0] // 2
     img[ly : ly + label.shape[0], 12 : 12 + label.shape[1]] = label
+    return img, ypix, (x0, x1, y0, y1)
+
+
+def _write(img, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"could not write {path}")
+    return path
+
+
+def bar_chart(groups: list[str], series: dict[str, tuple[list[float], list[float]]], path: str | Path,
+              title: str = "", ylabel: str = "accuracy", y_range: tuple[float, float] = (0.0, 1.0),
+              references: dict[str, list[float | None]] | None = None, reference_label: str = "paper",
+              size=(960, 540)) -> Path:
+    """``series``: name -> (means, stds), one value per group; NaN draws no bar.
+    ``references``: series name -> one value (or None) per group, drawn as a hollow
+    diamond on that series' bar and named ``reference_label`` in the legend."""
+    references = references or {}
+    width, height = size
+    img, ypix, (x0, x1, y0, y1) = _canvas(size, title, ylabel, y_range)
 
     names = list(series)
     n_groups, n_series = len(groups), max(1, len(names))
@@ -102,11 +117,7 @@ def bar_chart(groups: list[str], series: dict[str, tuple[list[float], list[float
         pts = np.array([[lx + 9, ly - 12], [lx + 16, ly - 4], [lx + 9, ly + 4], [lx + 2, ly - 4]], np.int32)
         cv2.polylines(img, [pts], True, INK, 2, cv2.LINE_AA)
         _text(img, reference_label, (lx + 24, ly + 1), 0.5)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
-    return path
+    return _write(img, path)
 
 
 def box_chart(groups: list[str], values: list[list[float]], path: str | Path, title: str = "",
@@ -118,29 +129,7 @@ def box_chart(groups: list[str], values: list[list[float]], path: str | Path, ti
     or None per group) as a hollow bar beside the box (the paper's figure)."""
     references = references or [None] * len(groups)
     width, height = size
-    img = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 80, 30, 60, 90
-    x0, x1, y0, y1 = left, width - right, height - bottom, top
-    lo, hi = y_range
-
-    def ypix(v: float) -> int:
-        return int(round(y0 - (min(max(v, lo), hi) - lo) / (hi - lo) * (y0 - y1)))
-
-    for k in range(11):
-        v = lo + (hi - lo) * k / 10
-        y = ypix(v)
-        cv2.line(img, (x0, y), (x1, y), GRID, 1)
-        _text(img, f"{v:.2f}", (x0 - 8, y + 5), 0.45, anchor="right")
-    cv2.line(img, (x0, y0), (x1, y0), INK, 1)
-    cv2.line(img, (x0, y0), (x0, y1), INK, 1)
-    if title:
-        _text(img, title, (width // 2, 32), 0.6, thickness=2, anchor="center")
-    (tw, th), _ = cv2.getTextSize(ylabel, FONT, 0.5, 1)
-    label = np.full((th + 8, tw + 4, 3), 255, np.uint8)
-    cv2.putText(label, ylabel, (2, th + 2), FONT, 0.5, INK, 1, cv2.LINE_AA)
-    label = cv2.rotate(label, cv2.ROTATE_90_COUNTERCLOCKWISE)
-    ly = (y0 + y1) // 2 - label.shape[0] // 2
-    img[ly : ly + label.shape[0], 12 : 12 + label.shape[1]] = label
+    img, ypix, (x0, x1, y0, y1) = _canvas(size, title, ylabel, y_range, "{:.2f}", title_scale=0.6)
     slot = (x1 - x0) / max(1, len(groups))
     box_w = slot * 0.32
     rng = np.random.default_rng(0)  # fixed jitter: the same file for the same values
@@ -181,8 +170,4 @@ def box_chart(groups: list[str], values: list[list[float]], path: str | Path, ti
     if any(r is not None for r in references):
         cv2.rectangle(img, (lx, ly - 11), (lx + 14, ly + 3), INK, 2)
         _text(img, reference_label, (lx + 22, ly + 1), 0.45)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
-    return path
+    return _write(img, path)
