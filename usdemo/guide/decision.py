@@ -94,6 +94,7 @@ class Guide:
         current = ProbeState.of(quat_wxyz, wrench)
         used0 = self.scorer.evaluations
         self.scorer.begin(image, context)
+        self.scorer.set_state(current)
         q_now = float(self.scorer.score(current.quat_wxyz[None], current.wrench[None])[0])
         cands = self.sampler.propose(current, self.scorer, self.bound, self.n, rng)
         here = ScoredState(current.quat_wxyz, current.wrench, q_now)

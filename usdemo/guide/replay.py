@@ -18,7 +18,7 @@ import numpy as np
 
 from usdemo.errors import ConfigError
 from usdemo.guide.decision import Decision, Guide, load_guide
-from usdemo.guide.geometry import Bound, geodesic_deg, offset_rotvec
+from usdemo.guide.geometry import Bound, ProbeState, geodesic_deg, offset_rotvec
 from usdemo.jobs import Progress, should_stop
 from usdemo.quaternion import pose_angles
 
@@ -78,6 +78,7 @@ class RecordingGuide:
                 break
             if self.valid(i):
                 scorer.begin(self.rec.frame(int(i)))
+                scorer.set_state(ProbeState.of(self.samples.quat[i], self.samples.wrench[i]))
                 q[k] = float(scorer.score(np.asarray(self.samples.quat[i])[None], np.asarray(self.samples.wrench[i])[None])[0])
             if k % 10 == 9 or k == len(frames) - 1:
                 yield Progress("step", stage="Q along the recording", step=k + 1, steps=len(frames))

@@ -35,6 +35,10 @@ class Scorer(abc.ABC):
     def begin(self, image: np.ndarray | None, context=None) -> None:
         """Take the current image (H, W, 3) uint8 RGB; ``context`` is scorer-specific."""
 
+    def set_state(self, state) -> None:
+        """The probe state the image was taken at (a ProbeState). A model that scores moves
+        from it (objective move, move-rank) needs it; others ignore it. ``begin`` forgets it."""
+
     @abc.abstractmethod
     def _score(self, quats: np.ndarray, wrenches: np.ndarray) -> np.ndarray: ...
 
@@ -92,23 +96,35 @@ class ModelScorer(Scorer):
         self.image_size = int(image_size or model.encoder.preset.image_size)
         self.batch = int(batch)
         self._embedding: torch.Tensor | None = None
+        self._state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.moves = bool(getattr(model, "moves", False))
 
     def begin(self, image, context=None) -> None:
         t0 = time.perf_counter()
         with torch.inference_mode():
             self._embedding = self.model.embed_image(image_tensor(image, self.image_size))
+        self._state = None
         self.embed_s = time.perf_counter() - t0
+
+    def set_state(self, state) -> None:
+        self._state = (torch.as_tensor(np.asarray(state.quat_wxyz)[None], dtype=torch.float32),
+                       torch.as_tensor(np.asarray(state.wrench)[None], dtype=torch.float32))
+
+    def _logits(self, p: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        now = self._state if self.moves else (None, None)
+        return self.model.head_from_embedding(self._embedding, p, f, *now)
 
     def _score(self, quats, wrenches):
         if self._embedding is None:
             raise RuntimeError("ModelScorer.score before begin(image)")
+        if self.moves and self._state is None:
+            raise RuntimeError("a move model scores moves from a state: call set_state(current) after begin(image)")
         out = []
         with torch.inference_mode():
             for i in range(0, len(quats), self.batch):
                 p = torch.as_tensor(quats[i:i + self.batch], dtype=torch.float32)
                 f = torch.as_tensor(wrenches[i:i + self.batch], dtype=torch.float32)
-                logits = self.model.head_from_embedding(self._embedding, p, f)
-                out.append(torch.softmax(logits, dim=1)[:, 1].double().numpy())
+                out.append(torch.softmax(self._logits(p, f), dim=1)[:, 1].double().numpy())
         return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -120,15 +136,17 @@ class FullForwardScorer(ModelScorer):
     def begin(self, image, context=None) -> None:
         self._image = image_tensor(image, self.image_size)
         self._embedding = None
+        self._state = None
         self.embed_s = 0.0
 
     def _score(self, quats, wrenches):
         out = np.empty(len(quats))
+        now = self._state if self.moves else (None, None)
         with torch.inference_mode():
             for i in range(len(quats)):
                 p = torch.as_tensor(quats[i:i + 1], dtype=torch.float32)
                 f = torch.as_tensor(wrenches[i:i + 1], dtype=torch.float32)
-                out[i] = float(torch.softmax(self.model(self._image, p, f), dim=1)[0, 1])
+                out[i] = float(torch.softmax(self.model(self._image, p, f, *now), dim=1)[0, 1])
         return out
 
 

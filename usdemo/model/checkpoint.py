@@ -75,7 +75,8 @@ def model_from_checkpoint(ckpt: dict, path: str | Path = "the checkpoint") -> to
     """Rebuild the network a checkpoint holds, weights and normalization included."""
     arch = ckpt["architecture"]
     model = build_model(arch["variant"], arch["backbone"], float(arch.get("dropout", 0.5)),
-                        Normalization.from_dict(ckpt["normalization"]), arch.get("image_size"))
+                        Normalization.from_dict(ckpt["normalization"]), arch.get("image_size"),
+                        arch.get("objective", "paper"))
     try:
         model.load_state_dict(ckpt["model"], strict=True)
     except RuntimeError as exc:

@@ -7,7 +7,7 @@ from typing import Any
 
 from usdemo.errors import ConfigError
 from usdemo.model.data import LABEL_SOURCES
-from usdemo.model.network import BACKBONES, IMAGE_ONLY, VARIANTS, backbone
+from usdemo.model.network import BACKBONES, IMAGE_ONLY, MOVE_INPUTS, OBJECTIVES, VARIANTS, backbone
 from usdemo.model.splits import SPLITS
 
 
@@ -16,6 +16,11 @@ class TrainConfig:
     data: list[str] = dataclasses.field(default_factory=list)  # recordings and/or study folders
     out: str | None = None  # run folder: best.pt, last.pt, epoch-NNN.pt, metrics.csv
     variant: str = "net4"
+    # What the joint model learns (usdemo.model.network.OBJECTIVES): "paper" (S, P, F) -> y, or
+    # "move" / "move-rank": from the image and state now, the label after a move within the bound.
+    objective: str = "paper"
+    stay_fraction: float = 0.25  # move objectives: share of pairs that do not move (the frame's own label)
+    rank_weight: float = 1.0  # move-rank: weight of the ranking loss beside the per-pair label
     backbone: str = "vgg16"
     image_size: int | None = None  # None: the backbone's (224 for VGG-16, 64 for small)
     epochs: int = 20  # joint stage (paper: 20)
@@ -51,6 +56,7 @@ class TrainConfig:
     tensorboard: bool = True  # when the tensorboard package is installed
     resume: str | None = None
     max_steps: int | None = None  # per epoch; for smoke tests and benchmarks
+    patience: int | None = None  # early stopping: end the last stage after this many epochs without a better validation
 
     @property
     def input_size(self) -> int:
@@ -69,6 +75,11 @@ class TrainConfig:
             raise ConfigError(f"unknown backbone {self.backbone!r}: choose one of {', '.join(BACKBONES)}")
         if self.labels not in LABEL_SOURCES:
             raise ConfigError(f"unknown label source {self.labels!r}: choose one of {', '.join(LABEL_SOURCES)}")
+        if self.objective not in OBJECTIVES:
+            raise ConfigError(f"unknown objective {self.objective!r}: choose one of {', '.join(OBJECTIVES)}")
+        if self.objective in MOVE_INPUTS and self.force_reference:
+            raise ConfigError(f"objective {self.objective} scores moves of the 6-axis wrench: it takes no force reference "
+                              "(drop --force-reference)")
         if self.split not in SPLITS:
             raise ConfigError(f"unknown split {self.split!r}: choose one of {', '.join(SPLITS)}")
         if self.cache not in ("auto", "yes", "no"):
@@ -85,6 +96,9 @@ class TrainConfig:
             (self.num_workers is None or self.num_workers >= 0, f"num_workers must be >= 0, got {self.num_workers}"),
             (self.input_size % 32 == 0 and self.input_size >= 32, f"image size must be a multiple of 32 (VGG pools 5 times), got {self.input_size}"),
             (self.keep_epochs >= 0, f"keep_epochs must be >= 0, got {self.keep_epochs}"),
+            (0.0 <= self.stay_fraction <= 1.0, f"stay_fraction must be in [0, 1], got {self.stay_fraction}"),
+            (self.rank_weight >= 0, f"rank_weight must be >= 0, got {self.rank_weight}"),
+            (self.patience is None or self.patience >= 1, f"patience must be >= 1 epoch, got {self.patience}"),
         ]
         for ok, message in checks:
             if not ok:

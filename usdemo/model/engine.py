@@ -14,6 +14,7 @@ from torch.nn import functional as nnf
 from usdemo.errors import ConfigError
 from usdemo.model.distributed import DistContext
 from usdemo.model.frames import QualityDataset, already_collated, augment_batch, to_unit_float
+from usdemo.model.pairs import rank_loss
 from usdemo.model.progress import Progress, should_stop
 
 
@@ -113,23 +114,31 @@ def make_loader(dataset: QualityDataset, batch_size: int, sampler=None, num_work
 
 def train_one_epoch(model, loader, optimizer, settings: StepSettings, ctx: DistContext, *,
                     generator: torch.Generator, stop=None, max_steps: int | None = None,
-                    stage: str = "", epoch: int = 0, epochs: int = 0):
-    """Yields a ``step`` Progress per batch; returns {loss, accuracy, samples, seconds, stopped}."""
+                    stage: str = "", epoch: int = 0, epochs: int = 0, rank_weight: float = 0.0):
+    """Yields a ``step`` Progress per batch; returns {loss, accuracy, samples, seconds, stopped}.
+
+    Batches are (S, P, F, y, rows) or, from a :class:`~usdemo.model.pairs.MoveDataset`,
+    (S, P', F', y', rows, P_t, F_t); a ranked one adds ``rank_weight`` x the ranking loss
+    between the two moves of each image.
+    """
     model.train()
     steps = len(loader) if max_steps is None else min(len(loader), max_steps)
+    ranked = bool(getattr(loader.dataset, "ranked", False)) and rank_weight > 0
     loss_sum = correct = seen = 0.0
     t0 = time.perf_counter()
     stopped = False
-    for step, (s, p, f, y, _rows) in enumerate(loader, start=1):
+    for step, (s, p, f, y, _rows, *now) in enumerate(loader, start=1):
         if step > steps:
             break
         s = settings.images(s)
         if settings.augment:
             s = augment_batch(s, generator)
-        p, f, y = (t.to(settings.device, non_blocking=True) for t in (p, f, y))
+        p, f, y, *now = (t.to(settings.device, non_blocking=True) for t in (p, f, y, *now))
         with settings.autocast():
-            logits = model(s, p, f)
+            logits = model(s, p, f, *now)
         loss = nnf.cross_entropy(logits.float(), y)
+        if ranked:
+            loss = loss + rank_weight * rank_loss(logits, y)
         optimizer.zero_grad(set_to_none=True)
         if settings.scaler is not None:
             settings.scaler.scale(loss).backward()
@@ -169,11 +178,11 @@ def predict(model, dataset: QualityDataset, settings: StepSettings, ctx: DistCon
     loader = make_loader(dataset, batch_size, sampler=positions.tolist(), num_workers=num_workers)
     rows_out, probs_out = [], []
     total = len(loader)
-    for step, (s, p, f, _y, rows) in enumerate(loader, start=1):
+    for step, (s, p, f, _y, rows, *now) in enumerate(loader, start=1):
         s = settings.images(s)
-        p, f = p.to(settings.device), f.to(settings.device)
+        p, f, *now = (t.to(settings.device) for t in (p, f, *now))
         with settings.autocast():
-            logits = model(s, p, f)
+            logits = model(s, p, f, *now)
         probs_out.append(torch.softmax(logits.float(), dim=1)[:, 1].cpu().numpy())
         rows_out.append(rows.numpy())
         yield Progress("eval", stage, step=step, steps=total)

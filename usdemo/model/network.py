@@ -26,6 +26,23 @@ VARIANTS = ("net1", "net2", "net3", "net4")
 IMAGE_ONLY = "image"
 """The image-only classifier of the warm-start stage."""
 
+OBJECTIVES = ("paper", "move", "move-rank")
+"""What the joint model learns (docs/model.md, "Objectives"):
+
+- ``paper``: Deng et al.'s: (S_t, P_t, F_t) -> y_t, absolute pose and force;
+- ``move``: from the image and state now, the label after a move: (S_t, P_t, F_t, P', F') -> y',
+  trained on pairs of frames of one recording within the guidance bound; the branch sees the
+  current state and the move (the probe-frame rotation vector of P_t^-1 P' and F' - F_t);
+- ``move-rank``: ``move`` plus a ranking loss between two moves from the same image.
+"""
+MOVE_INPUTS = ("move", "move-rank")
+ROTVEC_DIM = 3
+# The move's features are scaled by the guidance bound (usdemo.guide.geometry.Bound's
+# defaults, kept equal by a test): a move at the bound's edge has unit size.
+MOVE_SCALE_RAD = 0.17453292519943295  # 10 deg
+MOVE_SCALE_FORCE_N = 3.0
+MOVE_SCALE_TORQUE_NM = 0.18
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 EMBED_DIM = 128
@@ -167,6 +184,44 @@ class _Inputs(nn.Module):
         return (f - self.wrench_mean) / self.wrench_std
 
 
+def canonical_quat(q: torch.Tensor) -> torch.Tensor:
+    """(B, 4) wxyz, unit length, w >= 0."""
+    q = q / q.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    return torch.where(q[:, :1] < 0, -q, q)
+
+
+def relative_rotvec(q_now: torch.Tensor, q_next: torch.Tensor) -> torch.Tensor:
+    """Probe-frame rotation vectors v with R_next = R_now * exp(v), (B, 3) radians.
+
+    The quaternion conj(q_now) * q_next, made w >= 0, gives |v| = 2 asin(|xyz|) (asin, not
+    atan2: it exports to ONNX as one operator).
+    """
+    a, b = canonical_quat(q_now), canonical_quat(q_next)
+    w1, x1, y1, z1 = -a[:, 0], a[:, 1], a[:, 2], a[:, 3]  # -conj(a) == (-w, x, y, z): same rotation, sign fixed below
+    w2, x2, y2, z2 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    r = torch.stack([w, x, y, z], dim=1)
+    r = torch.where(r[:, :1] < 0, -r, r)
+    n = r[:, 1:].norm(dim=1, keepdim=True)
+    scale = torch.where(n > 1e-7, 2.0 * torch.asin(n.clamp(max=1.0)) / n.clamp_min(1e-7), torch.full_like(n, 2.0))
+    return r[:, 1:] * scale
+
+
+def move_features(pose_now: torch.Tensor, wrench_now: torch.Tensor, pose_next: torch.Tensor,
+                  wrench_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The move from (P_t, F_t) to (P', F') as the branch sees it, each part scaled by the bound:
+    (rotation vector / 10 deg (B, 3), (F' - F_t) / (3 N, 0.18 N*m) (B, W))."""
+    rotvec = relative_rotvec(pose_now, pose_next) / MOVE_SCALE_RAD
+    d = wrench_next - wrench_now
+    scale = torch.ones(d.shape[1], dtype=d.dtype, device=d.device)
+    scale[:3] = MOVE_SCALE_FORCE_N
+    scale[3:6] = MOVE_SCALE_TORQUE_NM
+    return rotvec, d / scale
+
+
 def _classifier_head(in_dim: int, dropout: float) -> nn.Sequential:
     # concat -> FC -> 128-d task feature -> FC -> 2 classes (softmax lives in the loss).
     return nn.Sequential(
@@ -185,7 +240,10 @@ class ImageClassifier(nn.Module):
         self.encoder = ImageEncoder(backbone(backbone_name), dropout, image_size)
         self.head = _classifier_head(EMBED_DIM, dropout)
 
-    def forward(self, image, pose=None, wrench=None):
+    objective = "paper"
+    moves = False
+
+    def forward(self, image, pose=None, wrench=None, pose_now=None, wrench_now=None):
         return self.head(self.encoder(self.inputs.image(image)))
 
 
@@ -193,23 +251,30 @@ class QualityNet(nn.Module):
     """The multi-modal quality model, Net1-Net4. ``forward`` returns 2-class logits."""
 
     def __init__(self, variant: str = "net4", backbone_name: str = "vgg16", dropout: float = 0.5, normalization=None,
-                 image_size: int | None = None):
+                 image_size: int | None = None, objective: str = "paper"):
         super().__init__()
         if variant not in VARIANTS:
             raise ConfigError(f"unknown variant {variant!r}: choose one of {', '.join(VARIANTS)}")
+        if objective not in OBJECTIVES:
+            raise ConfigError(f"unknown objective {objective!r}: choose one of {', '.join(OBJECTIVES)}")
         self.variant = variant
+        self.objective = objective
+        self.moves = objective in MOVE_INPUTS
         self.inputs = _Inputs(normalization)
         self.encoder = ImageEncoder(backbone(backbone_name), dropout, image_size)
         wrench_dim = self.inputs.wrench_dim
+        # a move model's branch sees the state now and the move: twice the force inputs, a rotation vector more
+        pose_dim = POSE_DIM + (ROTVEC_DIM if self.moves else 0)
+        wrench_dim = wrench_dim * (2 if self.moves else 1)
         if variant == "net1":
-            self.pose_mlp = mlp(POSE_DIM)
+            self.pose_mlp = mlp(pose_dim)
         elif variant == "net2":
             self.force_mlp = mlp(wrench_dim)
         elif variant == "net3":
-            self.pose_mlp = mlp(POSE_DIM)
+            self.pose_mlp = mlp(pose_dim)
             self.force_mlp = mlp(wrench_dim)
         else:
-            self.pose_force_mlp = mlp(POSE_DIM + wrench_dim)
+            self.pose_force_mlp = mlp(pose_dim + wrench_dim)
         branches = 3 if variant == "net3" else 2
         self.head = _classifier_head(branches * EMBED_DIM, dropout)
 
@@ -217,11 +282,26 @@ class QualityNet(nn.Module):
         """(B,3,H,W) float RGB in [0,1] -> (B,128). Compute once, reuse for many (P,F)."""
         return self.encoder(self.inputs.image(image))
 
-    def head_from_embedding(self, embedding: torch.Tensor, pose: torch.Tensor, wrench: torch.Tensor) -> torch.Tensor:
-        """Logits for K (pose, wrench) candidates. ``embedding`` is (K,128) or (1,128)."""
+    def head_from_embedding(self, embedding: torch.Tensor, pose: torch.Tensor, wrench: torch.Tensor,
+                            pose_now: torch.Tensor | None = None, wrench_now: torch.Tensor | None = None) -> torch.Tensor:
+        """Logits for K (pose, wrench) candidates. ``embedding`` is (K,128) or (1,128).
+
+        A move model (``objective`` move or move-rank) also takes the state the image was taken
+        at, ``pose_now`` and ``wrench_now`` ((K, .) or (1, .)); without them the move is zero
+        (the candidate is where the probe is: the frame's own quality). A paper model ignores them.
+        """
         if embedding.shape[0] == 1 and pose.shape[0] != 1:
             embedding = embedding.expand(pose.shape[0], -1)
-        p, f = self.inputs.pose(pose), self.inputs.wrench(wrench)
+        elif embedding.shape[0] != pose.shape[0]:  # k moves per image, laid out as k blocks of the batch
+            embedding = embedding.repeat(pose.shape[0] // embedding.shape[0], 1)
+        if self.moves:
+            pose_now = pose if pose_now is None else pose_now.expand(pose.shape[0], -1)
+            wrench_now = wrench if wrench_now is None else wrench_now.expand(wrench.shape[0], -1)
+            rotvec, dwrench = move_features(pose_now, wrench_now, pose, wrench)
+            p = torch.cat([self.inputs.pose(pose_now), rotvec], dim=1)
+            f = torch.cat([self.inputs.wrench(wrench_now), dwrench], dim=1)
+        else:
+            p, f = self.inputs.pose(pose), self.inputs.wrench(wrench)
         if self.variant == "net1":
             parts = [embedding, self.pose_mlp(p)]
         elif self.variant == "net2":
@@ -232,16 +312,16 @@ class QualityNet(nn.Module):
             parts = [embedding, self.pose_force_mlp(torch.cat([p, f], dim=1))]
         return self.head(torch.cat(parts, dim=1))
 
-    def forward(self, image, pose, wrench):
-        return self.head_from_embedding(self.embed_image(image), pose, wrench)
+    def forward(self, image, pose, wrench, pose_now=None, wrench_now=None):
+        return self.head_from_embedding(self.embed_image(image), pose, wrench, pose_now, wrench_now)
 
 
 def build_model(variant: str, backbone_name: str, dropout: float = 0.5, normalization=None,
-                image_size: int | None = None) -> nn.Module:
+                image_size: int | None = None, objective: str = "paper") -> nn.Module:
     """``image_size`` None means the backbone's own input size."""
     if variant == IMAGE_ONLY:
         return ImageClassifier(backbone_name, dropout, normalization, image_size)
-    return QualityNet(variant, backbone_name, dropout, normalization, image_size)
+    return QualityNet(variant, backbone_name, dropout, normalization, image_size, objective)
 
 
 def load_pretrained_features(model: nn.Module, state_dict: dict, source: str = "the weights file") -> int:

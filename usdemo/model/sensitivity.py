@@ -87,9 +87,11 @@ def pose_force_sensitivity(model, images, quat_wxyz, wrench, moves: int = MOVES_
         f = torch.as_tensor(wrench[rows], dtype=torch.float32, device=device)
         now = _log_odds(model.head_from_embedding(emb, p, f))
         q2, f2 = moves_within_bound(quat_wxyz[rows], wrench[rows], moves, rng, deg, force_n)
+        # a move model also takes the state the image was taken at (a paper model ignores it)
         moved = _log_odds(model.head_from_embedding(
             emb.repeat_interleave(moves, dim=0), torch.as_tensor(q2, dtype=torch.float32, device=device),
-            torch.as_tensor(f2, dtype=torch.float32, device=device)))
+            torch.as_tensor(f2, dtype=torch.float32, device=device), p.repeat_interleave(moves, dim=0),
+            f.repeat_interleave(moves, dim=0)))
         here.append(now.cpu())
         change.append((moved - now.repeat_interleave(moves)).abs().cpu())
     here_all, change_all = torch.cat(here).numpy(), torch.cat(change).numpy()

@@ -41,7 +41,8 @@ from usdemo.model.engine import (
 from usdemo.model.frames import FrameStore, QualityDataset, cache_bytes, preload
 from usdemo.model.guide_sets import write_for_run
 from usdemo.model.metrics import classification_metrics, jsonable, scored_report
-from usdemo.model.network import IMAGE_ONLY, build_model, load_pretrained_features
+from usdemo.model.network import IMAGE_ONLY, MOVE_INPUTS, build_model, load_pretrained_features
+from usdemo.model.pairs import MoveDataset, pair_table
 from usdemo.model.progress import Progress
 from usdemo.model.sensitivity import on_rows as sensitivity_on_rows
 from usdemo.model.splits import Split, make_split
@@ -62,6 +63,10 @@ class PreparedData:
 
     def dataset(self, rows) -> QualityDataset:
         return QualityDataset(self.frames, rows, self.store, self.cache)
+
+    def pairs(self, rows, seed: int, stay: float, ranked: bool = False) -> MoveDataset:
+        """Move pairs anchored at ``rows`` (usdemo.model.pairs), partners within one recording and the bound."""
+        return MoveDataset(self.dataset(rows), pair_table(self.frames, rows), seed, stay, ranked)
 
     def with_force_reference(self) -> PreparedData:
         """The same samples and pixels, the wrench extended by Fz / force reference."""
@@ -193,7 +198,7 @@ def make_optimizer(model, cfg: TrainConfig) -> torch.optim.Optimizer:
 
 def _build_stage_model(cfg, stage, variant, stage_index, norm, warm_state, device):
     torch.manual_seed(_seed(cfg.seed, stage_index, -1))
-    model = build_model(variant, cfg.backbone, cfg.dropout, norm, cfg.input_size)
+    model = build_model(variant, cfg.backbone, cfg.dropout, norm, cfg.input_size, cfg.objective)
     if stage == "joint" and warm_state is not None:
         _warm_start(model, warm_state, "the warm-start classifier", cfg.branch_init)
     elif stage == "joint" and cfg.init_from:
@@ -246,16 +251,19 @@ def _tensorboard(out: Path | None):
     return SummaryWriter(str(out / "tensorboard"))
 
 
-def _validate(model, data: PreparedData, split: Split, settings, ctx, cfg, stop, workers: int = 0):
+def _validate(model, data: PreparedData, split: Split, settings, ctx, cfg, stop, workers: int = 0, dataset=None):
+    """Metrics on the validation frames (or on ``dataset``: a move model's validation pairs,
+    scored against the partners' labels)."""
     if len(split.val) == 0:
         return {}, None
-    dataset = data.dataset(split.val)
+    dataset = data.dataset(split.val) if dataset is None else dataset
     result = yield from predict(model, dataset, settings, ctx, batch_size=max(64, cfg.batch_size),
                                 num_workers=workers, stop=stop, stage="validation")
     if result is None:
         return {}, None
     rows, p_good = result
-    m = classification_metrics(data.frames.label[rows], p_good)
+    labels = dataset.labels_of(rows) if hasattr(dataset, "labels_of") else data.frames.label[rows]
+    m = classification_metrics(labels, p_good)
     m["loss"] = m.pop("log_loss")
     return {"val_" + k: v for k, v in m.items() if isinstance(v, float)}, (rows, p_good)
 
@@ -332,6 +340,15 @@ def _final_report(folder: _RunFolder, data, split, settings, cfg, device):
         test_split = dataclasses.replace(split, val=split.test)
         _, test_scores = yield from _validate(final, data, test_split, settings, distributed.DistContext(), cfg, None)
         result["test"] = scored_report(data.frames, *test_scores)
+    if getattr(final, "moves", False):
+        # a move model also scored on moves: pairs within the bound on the same frames, the partners' labels
+        for key, rows in (("pairs", split.val), ("test_pairs", split.test)):
+            if len(rows):
+                pairs = data.pairs(rows, cfg.seed + 1, cfg.stay_fraction)
+                part = dataclasses.replace(split, val=rows)
+                metrics, _ = yield from _validate(final, data, part, settings, distributed.DistContext(), cfg, None,
+                                                  dataset=pairs)
+                result[key] = {k[len("val_"):]: v for k, v in metrics.items()}
     result["leaky"] = split.leaky
     folder.write_report(result)
     return result, test_scores
@@ -363,17 +380,18 @@ def _checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, 
         "epoch": epoch, "stage": stage, "global_epoch": global_epoch, "variant": variant,
         "config": cfg.to_dict(), "normalization": norm.to_dict(),
         "architecture": {"variant": variant, "backbone": cfg.backbone,
-                         "image_size": cfg.input_size, "dropout": cfg.dropout},
+                         "image_size": cfg.input_size, "dropout": cfg.dropout,
+                         "objective": getattr(model, "objective", "paper")},
         "split": split_info, "data_fingerprint": frames.fingerprint(), "world_size": ctx.world_size,
         "best": best, "metrics": row,
     }
 
 
 def _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers, folder, frames, norm, split_info,
-                     variant, global_epoch, stage, train_accuracy=math.nan):
+                     variant, global_epoch, stage, train_accuracy=math.nan, val_set=None):
     """Score the stage's starting model on validation and keep it as the first best (epoch 0);
     ``train_accuracy`` is the one measured when that model was trained."""
-    val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers)
+    val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers, val_set)
     if not val:
         return None
     row = {"global_epoch": global_epoch, "stage": stage, "epoch": 0, "train_loss": math.nan,
@@ -436,15 +454,21 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 continue
             model, optimizer = _start_stage(cfg, si, stage, variant, norm, warm_state, device, settings, restore)
             first = start_epoch if restore is not None else 0
+            moves = bool(getattr(model, "moves", False))
+            stage_train = (data.pairs(split.train, cfg.seed, cfg.stay_fraction, cfg.objective == "move-rank")
+                           if moves else train_set)
+            stage_val = data.pairs(split.val, cfg.seed + 1, cfg.stay_fraction) if moves and len(split.val) else None
             if restore is None:
                 best = None
             train_model = model
             if ctx.enabled:
                 train_model = torch.nn.parallel.DistributedDataParallel(
                     model, device_ids=[device.index] if device.type == "cuda" else None)
-            sampler = DistributedSampler(train_set, num_replicas=ctx.world_size, rank=ctx.rank,
+            sampler = DistributedSampler(stage_train, num_replicas=ctx.world_size, rank=ctx.rank,
                                          shuffle=True, seed=cfg.seed + 1000 * si, drop_last=False)
-            loader = make_loader(train_set, cfg.batch_size, sampler, workers, pin_memory=device.type == "cuda")
+            # a ranked batch holds two moves per image: half the images keep the step's size
+            batch = max(1, cfg.batch_size // 2) if getattr(stage_train, "ranked", False) else cfg.batch_size
+            loader = make_loader(stage_train, batch, sampler, workers, pin_memory=device.type == "cuda")
             if (restore is None and si == len(stages) - 1 and cfg.start_candidate and stage == "joint"
                     and (warm_state is not None or cfg.init_from)):
                 # epoch 0 of the last stage (the warm start itself) is a checkpoint validation may choose:
@@ -452,26 +476,36 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 start_train = (last_row if warm_state is not None
                                else (load_checkpoint(cfg.init_from).get("metrics") or {})).get("train_accuracy", math.nan)
                 best = yield from _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers, folder,
-                                                   frames, norm, split_info, variant, global_epoch, stage, start_train)
+                                                   frames, norm, split_info, variant, global_epoch, stage, start_train,
+                                                   stage_val)
+            since_best = 0
             for epoch in range(first, n_epochs):
+                if (cfg.patience and si == len(stages) - 1 and best is not None and since_best >= cfg.patience):
+                    yield Progress("epoch", stage, epoch, n_epochs, metrics=last_row,
+                                   message=f"early stop: no better validation for {cfg.patience} epoch(s)")
+                    break
                 sampler.set_epoch(epoch)
+                if moves:
+                    stage_train.set_epoch(epoch)
                 torch.manual_seed(_seed(cfg.seed, si, epoch))
                 gen = torch.Generator().manual_seed(_seed(cfg.seed, si, epoch) + ctx.rank)
                 summary = yield from train_one_epoch(
                     train_model, loader, optimizer, settings, ctx, generator=gen, stop=stop,
-                    max_steps=cfg.max_steps, stage=stage, epoch=epoch + 1, epochs=n_epochs)
+                    max_steps=cfg.max_steps, stage=stage, epoch=epoch + 1, epochs=n_epochs,
+                    rank_weight=cfg.rank_weight if cfg.objective == "move-rank" else 0.0)
                 if summary["stopped"]:
                     result = FitResult(cfg.out, folder.best, folder.last, -1, best or {}, {}, split_info, True, last_row)
                     yield Progress("stopped", stage, epoch + 1, n_epochs, result=result,
                                    message="stopped; the unfinished epoch was discarded")
                     return result
-                val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers)
+                val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers, stage_val)
                 global_epoch += 1
                 last_row = {"global_epoch": global_epoch, "stage": stage, "epoch": epoch + 1,
                             "train_loss": summary["loss"], "train_accuracy": summary["accuracy"],
                             "train_samples": summary["samples"], "lr": optimizer.param_groups[0]["lr"],
                             "seconds": summary["seconds"], "samples_per_s": summary["samples_per_s"], **val}
                 is_best = si == len(stages) - 1 and _better(last_row, best)
+                since_best = 0 if is_best else since_best + 1
                 if is_best:
                     best = dict(last_row)
                 folder.save(_checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, variant, stage,
