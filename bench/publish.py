@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     steps = [
         ("ablation", [BENCH / "results.py", *common, "--jobs", str(args.jobs), "--json", args.docs / "results.json"]),
         ("guide-eval", [BENCH / "guide_eval.py", "--ablation", ablation, "--json", args.docs / "guidance.json"]
-         + (["--quick"] if args.quick else [])),
+         + (["--quick"] if args.quick else ["--variants", *r_args.variants])),
         ("report", [BENCH / "guidance_report.py", "--eval", args.docs / "guidance.json", "--md", args.docs / "guidance.md",
                     "--performance", args.docs / "performance.md"]),
     ]

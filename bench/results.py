@@ -217,6 +217,8 @@ def statistics(held, frames, variants, boot: int) -> dict:
     table = per_subject(held, frames)
     models = [m for m in ["image", *variants] if m in table]
     pairs = [(v, "image") for v in variants] + [("net4", v) for v in ("net1", "net2", "net3") if v in variants]
+    # a variant trained with another objective (net4-move) against the same variant with the paper's
+    pairs += [(v, v.split("-", 1)[0]) for v in variants if "-" in v and v.split("-", 1)[0] in variants]
     return {"per_subject": table,
             "comparisons": {metric: comparisons(table, pairs, metric)
                             for metric in ("balanced_accuracy", "truth_balanced_accuracy")},

@@ -22,9 +22,10 @@ import numpy as np
 
 from _common import ROOT  # noqa: E402  (this checkout's usdemo first on sys.path)
 
-from usdemo.model.ablation import MODEL_INPUTS, MODEL_TITLES, PAPER  # noqa: E402
+from usdemo.model.ablation import MODEL_INPUTS, MODEL_TITLES, MOVE_OBJECTIVES, PAPER  # noqa: E402
 
-ORDER = ["image", "net1", "net2", "net3", "net4", "net2+ref", "net4+ref"]
+ORDER = ["image", "net1", "net2", "net3", "net4", "net2+ref", "net4+ref",
+         *(f"{v}-{o}" for o in MOVE_OBJECTIVES for v in ("net1", "net2", "net3", "net4"))]
 CEILING = ["image truth", "image truth, learned", "image truth + wrench"]
 METRIC_WORDS = {"balanced_accuracy": "balanced accuracy against the votes",
                 "truth_balanced_accuracy": "balanced accuracy against the truth"}

@@ -51,7 +51,8 @@ def test_metadata_and_the_documented_preparation_give_pytorchs_answer(checkpoint
     props = {p.key: p.value for p in onnx.load("model.onnx").metadata_props}
     assert props["usdemo.variant"] == "net4" and props["usdemo.input_size"] == str(SIZE)
     assert "INTER_AREA" in props["usdemo.resize"] and "/ 255" in props["usdemo.normalisation"]
-    assert "cross-entropy" in props["usdemo.objective"] and props["usdemo.labels"] == "merged"
+    assert props["usdemo.objective"] == "paper" and "cross-entropy" in props["usdemo.objective_meaning"]
+    assert props["usdemo.labels"] == "merged"
     assert re.fullmatch(r"[0-9a-f]{40}(\+dirty)?|unknown.*", props["usdemo.commit"])
     # The snippet of docs/interop.md, as a robot's code would run it.
     namespace: dict = {}

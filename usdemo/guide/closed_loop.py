@@ -265,6 +265,13 @@ def summarize(starts: list[dict], records: dict[str, list[dict]], methods: list[
     return {"methods": out, "mcnemar": tests}
 
 
+def model_label(ckpt: dict) -> str:
+    """A model's name in the evaluation: its variant, and its objective where not the paper's (net4-move)."""
+    arch = ckpt["architecture"]
+    objective = arch.get("objective", "paper")
+    return arch["variant"] if objective == "paper" else f"{arch['variant']}-{objective}"
+
+
 def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
     """The closed-loop evaluation as a job; returns the JSON-ready result dict (with
     ``records``: every method's per-start records, for merging runs with :func:`summarize`)."""
@@ -281,9 +288,9 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
         model, ckpt = load_model(path)
         # the evaluation judges flat models too (they are what it must tell apart): never refused for it
         check_model_for_guidance(ckpt, path, allow_flat=True)
-        models.append((ckpt["architecture"]["variant"], model, ckpt))
+        models.append((model_label(ckpt), model, ckpt))
     if len({m[0] for m in models}) != len(models):
-        raise ConfigError("the models evaluated together must be of different variants")
+        raise ConfigError("the models evaluated together must differ in variant or objective")
     names = [parse_sampler_spec(s, cfg.n)[0] for s in cfg.samplers]
     feasible = load_for_run(cfg.checkpoint) if any(n in ("paper", "gmm") for n in names) else None
     envs = {k: PhantomEnv(k, seed=cfg.seed, frame_size=cfg.frame_size, demo_seconds=cfg.demo_seconds) for k in cfg.subjects}

@@ -10,8 +10,9 @@ without asking anyone (docs/interop.md, Exporting ONNX, has the snippet):
   stretched, not cropped; another resize moves p_good by a few hundredths);
 - ``usdemo.normalisation``: what the caller does (RGB uint8 / 255, NCHW float32) and what
   the graph does itself (ImageNet mean and std, the pose and force normalisation);
-- ``usdemo.inputs``, ``usdemo.outputs``, ``usdemo.objective`` (what p_good means and how it
-  was trained), ``usdemo.labels``, ``usdemo.software_version`` (that trained it) and
+- ``usdemo.inputs``, ``usdemo.outputs``, ``usdemo.objective`` (paper, move or move-rank: a
+  move model also takes the state the image was taken at), ``usdemo.objective_meaning`` (what
+  p_good means and how it was trained), ``usdemo.labels``, ``usdemo.software_version`` (that trained it) and
   ``usdemo.commit`` (the code that exported it).
 """
 
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import usdemo
 from usdemo.errors import ConfigError
+from usdemo.model.network import MOVE_INPUTS as MOVE_OBJECTIVES
 
 PREFIX = "usdemo."
 RESIZE = ("cv2.resize(frame_rgb, (S, S), interpolation=cv2.INTER_AREA): the whole picture as captured, "
@@ -29,6 +31,9 @@ RESIZE = ("cv2.resize(frame_rgb, (S, S), interpolation=cv2.INTER_AREA): the whol
 NORMALISATION = ("caller: RGB uint8 -> float32 / 255 in [0, 1], layout (B, 3, S, S); inside the graph: ImageNet "
                  "mean/std on the image, the training set's mean/std on pose and wrench")
 INPUTS = "image (B,3,S,S) float32 RGB in [0,1]; pose (B,4) float32 quaternion w,x,y,z (either sign); wrench (B,6) float32 Fx Fy Fz N, Tx Ty Tz N*m, probe frame"
+MOVE_INPUTS_TEXT = ("image (B,3,S,S) float32 RGB in [0,1], taken at the state now; pose (B,4) float32 quaternion w,x,y,z "
+                    "(either sign) and wrench (B,6) float32 Fx Fy Fz N, Tx Ty Tz N*m of the candidate (where the probe would go); "
+                    "pose_now (B,4) and wrench_now (B,6): the state the image was taken at; probe frame")
 OUTPUTS = "logits (B,2) float32 [unacceptable, good]; p_good (B,) float32 = softmax(logits)[:, 1]"
 
 
@@ -49,17 +54,25 @@ def metadata_for(ckpt: dict) -> dict[str, str]:
     """The metadata_props of a model exported from checkpoint dict ``ckpt``."""
     arch, config = ckpt["architecture"], ckpt.get("config") or {}
     labels = str(config.get("labels", "unknown"))
+    objective = str(arch.get("objective", "paper"))
+    moves = objective in MOVE_OBJECTIVES
     return {
         "variant": str(arch["variant"]),
         "backbone": str(arch.get("backbone", "")),
         "input_size": str(int(arch["image_size"])),
         "resize": RESIZE,
         "normalisation": NORMALISATION,
-        "inputs": INPUTS,
+        "inputs": MOVE_INPUTS_TEXT if moves else INPUTS,
         "outputs": OUTPUTS,
-        "objective": ("p_good: the probability that the sonographers label the frame good (1) rather than "
-                      f"unacceptable (0) given image, pose and force; trained with 2-class cross-entropy on "
-                      f"{labels} labels (train --labels {labels})"),
+        "objective": objective,
+        "objective_meaning": (
+            ("p_good: the probability that the frame after moving the probe from (pose_now, wrench_now) to (pose, wrench) "
+             "is labelled good (1) rather than unacceptable (0), from the image taken now; trained on pairs of frames of one "
+             f"recording within the guidance bound with 2-class cross-entropy{' and a ranking loss between two moves of one image' if objective == 'move-rank' else ''} "
+             f"on {labels} labels (train --objective {objective} --labels {labels})") if moves else
+            ("p_good: the probability that the sonographers label the frame good (1) rather than "
+             f"unacceptable (0) given image, pose and force; trained with 2-class cross-entropy on "
+             f"{labels} labels (train --objective paper --labels {labels})")),
         "labels": labels,
         "software_version": str(ckpt.get("software_version", "")),
         "commit": code_commit(),

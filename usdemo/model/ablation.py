@@ -30,7 +30,7 @@ from usdemo.errors import ConfigError
 from usdemo.model.chart import bar_chart
 from usdemo.model.config import TrainConfig
 from usdemo.model.metrics import jsonable
-from usdemo.model.network import IMAGE_ONLY, VARIANTS
+from usdemo.model.network import IMAGE_ONLY, OBJECTIVES, VARIANTS
 from usdemo.model.progress import Progress
 from usdemo.model.splits import kfold_with_validation, leave_one_subject_out, subject_split
 from usdemo.model.train import fit, prepare_data
@@ -42,7 +42,15 @@ MODEL_INPUTS = {IMAGE_ONLY: "S", "net1": "S + P", "net2": "S + F", "net3": "S, P
                 "net2+ref": "S + [F, Fz/ref]", "net4+ref": "S + [P, F, Fz/ref]"}
 MODEL_TITLES = {IMAGE_ONLY: "image only", "net1": "Net1", "net2": "Net2", "net3": "Net3", "net4": "Net4",
                 "net2+ref": "Net2 + ref", "net4+ref": "Net4 + ref"}
-ALL_MODELS = (IMAGE_ONLY, *VARIANTS, *(v + REFERENCE_SUFFIX for v in VARIANTS))
+# A variant trained with another objective than the paper's is named variant-objective (net4-move):
+# its inputs are the state now and a move to the candidate (usdemo.model.network.OBJECTIVES).
+MOVE_OBJECTIVES = tuple(o for o in OBJECTIVES if o != "paper")
+for _v in VARIANTS:
+    for _o in MOVE_OBJECTIVES:
+        MODEL_INPUTS[f"{_v}-{_o}"] = f"S, (P, F) now + move ({MODEL_INPUTS[_v]})"
+        MODEL_TITLES[f"{_v}-{_o}"] = f"{MODEL_TITLES[_v]} {_o}"
+ALL_MODELS = (IMAGE_ONLY, *VARIANTS, *(v + REFERENCE_SUFFIX for v in VARIANTS),
+              *(f"{v}-{o}" for o in MOVE_OBJECTIVES for v in VARIANTS))
 # Per model and fold: train accuracy of the chosen epoch, the test subjects' metrics against
 # the training labels ("val_" kept for the CLI's columns: the held-out figures), against
 # the truth, and the share of look-acceptable-but-force-bad test frames rejected.
@@ -144,11 +152,16 @@ def chart(summary: dict, path: Path, title: str) -> Path:
                      reference_label="paper (its own split)")
 
 
-def _parse_variant(name: str) -> tuple[str, bool]:
+def _parse_variant(name: str) -> tuple[str, bool, str]:
+    """(variant, with the force reference, objective) of a model's name: net4, net4+ref, net4-move."""
+    objective = "paper"
+    for o in MOVE_OBJECTIVES:
+        if name.endswith("-" + o) and name[: -len(o) - 1] in VARIANTS:
+            return name[: -len(o) - 1], False, o
     base = name[: -len(REFERENCE_SUFFIX)] if name.endswith(REFERENCE_SUFFIX) else name
     if base not in VARIANTS:
         raise ConfigError(f"unknown variant {name!r}: choose from {', '.join(ALL_MODELS[1:])}")
-    return base, name.endswith(REFERENCE_SUFFIX)
+    return base, name.endswith(REFERENCE_SUFFIX), objective
 
 
 def make_folds(subjects, scheme: str = "kfold", folds: int = 5, seed: int = 0) -> list:
@@ -240,10 +253,10 @@ def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=N
                                      IMAGE_ONLY, chosen_on)
             if warm is None:
                 return (yield from _stopped(out, rows))
-            init, models = warm[1], [(IMAGE_ONLY, IMAGE_ONLY, False)] + models
-        for name, variant, reference in models:  # without a warm start each trains from scratch
+            init, models = warm[1], [(IMAGE_ONLY, IMAGE_ONLY, False, "paper")] + models
+        for name, variant, reference, objective in models:  # without a warm start each trains from scratch
             cfg = base.replace(variant=variant, warm_start_epochs=0, init_from=init, force_reference=reference,
-                               out=str(run_dir / name), **common)
+                               objective=objective, out=str(run_dir / name), **common)
             done = yield from _model(cfg, stop, prepared, f"{tag} {name}", run, seed_index, seed, split, name, chosen_on)
             if done is None:
                 return (yield from _stopped(out, rows))
@@ -261,7 +274,8 @@ def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=N
 
 # Settings an ablation cannot change halfway (resume refuses them).
 _SAME_TO_RESUME = ("backbone", "image_size", "epochs", "warm_start_epochs", "batch_size", "lr", "momentum",
-                   "weight_decay", "dropout", "labels", "seed", "augment", "pretrained", "branch_lr_scale", "branch_init")
+                   "weight_decay", "dropout", "labels", "seed", "augment", "pretrained", "branch_lr_scale", "branch_init",
+                   "stay_fraction", "rank_weight")
 
 
 def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, seed: int, split, name: str,

@@ -7,6 +7,7 @@ from typing import Any
 
 from usdemo.errors import ConfigError
 from usdemo.model.data import LABEL_SOURCES
+from usdemo.model.pairs import RANK_WEIGHT, STAY_FRACTION
 from usdemo.model.network import BACKBONES, IMAGE_ONLY, MOVE_INPUTS, OBJECTIVES, VARIANTS, backbone
 from usdemo.model.splits import SPLITS
 
@@ -19,8 +20,8 @@ class TrainConfig:
     # What the joint model learns (usdemo.model.network.OBJECTIVES): "paper" (S, P, F) -> y, or
     # "move" / "move-rank": from the image and state now, the label after a move within the bound.
     objective: str = "paper"
-    stay_fraction: float = 0.25  # move objectives: share of pairs that do not move (the frame's own label)
-    rank_weight: float = 1.0  # move-rank: weight of the ranking loss beside the per-pair label
+    stay_fraction: float = STAY_FRACTION  # move objectives: share of pairs that do not move (the frame's own label)
+    rank_weight: float = RANK_WEIGHT  # move-rank: weight of the ranking loss beside the per-pair label
     backbone: str = "vgg16"
     image_size: int | None = None  # None: the backbone's (224 for VGG-16, 64 for small)
     epochs: int = 20  # joint stage (paper: 20)

@@ -264,8 +264,9 @@ class QualityNet(nn.Module):
         self.encoder = ImageEncoder(backbone(backbone_name), dropout, image_size)
         wrench_dim = self.inputs.wrench_dim
         # a move model's branch sees the state now and the move: twice the force inputs, a rotation vector more
-        pose_dim = POSE_DIM + (ROTVEC_DIM if self.moves else 0)
-        wrench_dim = wrench_dim * (2 if self.moves else 1)
+        # (the target state as the paper's model sees it, the state now, the move between them)
+        pose_dim = POSE_DIM + (POSE_DIM + ROTVEC_DIM if self.moves else 0)
+        wrench_dim = wrench_dim * (3 if self.moves else 1)
         if variant == "net1":
             self.pose_mlp = mlp(pose_dim)
         elif variant == "net2":
@@ -298,8 +299,8 @@ class QualityNet(nn.Module):
             pose_now = pose if pose_now is None else pose_now.expand(pose.shape[0], -1)
             wrench_now = wrench if wrench_now is None else wrench_now.expand(wrench.shape[0], -1)
             rotvec, dwrench = move_features(pose_now, wrench_now, pose, wrench)
-            p = torch.cat([self.inputs.pose(pose_now), rotvec], dim=1)
-            f = torch.cat([self.inputs.wrench(wrench_now), dwrench], dim=1)
+            p = torch.cat([self.inputs.pose(pose), self.inputs.pose(pose_now), rotvec], dim=1)
+            f = torch.cat([self.inputs.wrench(wrench), self.inputs.wrench(wrench_now), dwrench], dim=1)
         else:
             p, f = self.inputs.pose(pose), self.inputs.wrench(wrench)
         if self.variant == "net1":

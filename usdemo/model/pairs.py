@@ -24,7 +24,7 @@ from usdemo.model.data import LabelledFrames
 from usdemo.model.sensitivity import MOVE_DEG, MOVE_FORCE_N, MOVE_FZ_MIN_N, MOVE_LEVER_M
 
 STAY_FRACTION = 0.25
-RANK_WEIGHT = 1.0
+RANK_WEIGHT = 0.3  # at 1.0 the ranking term drove the small preset's branch and head dead in the first epoch
 
 
 @dataclasses.dataclass(frozen=True)

@@ -466,9 +466,8 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                     model, device_ids=[device.index] if device.type == "cuda" else None)
             sampler = DistributedSampler(stage_train, num_replicas=ctx.world_size, rank=ctx.rank,
                                          shuffle=True, seed=cfg.seed + 1000 * si, drop_last=False)
-            # a ranked batch holds two moves per image: half the images keep the step's size
-            batch = max(1, cfg.batch_size // 2) if getattr(stage_train, "ranked", False) else cfg.batch_size
-            loader = make_loader(stage_train, batch, sampler, workers, pin_memory=device.type == "cuda")
+            # (a ranked batch holds two moves per image: the images are encoded once, the head runs on both)
+            loader = make_loader(stage_train, cfg.batch_size, sampler, workers, pin_memory=device.type == "cuda")
             if (restore is None and si == len(stages) - 1 and cfg.start_candidate and stage == "joint"
                     and (warm_state is not None or cfg.init_from)):
                 # epoch 0 of the last stage (the warm start itself) is a checkpoint validation may choose:
