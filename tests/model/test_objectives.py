@@ -174,10 +174,11 @@ def test_early_stopping_stops_on_a_plateau(tiny_config, monkeypatch):
     monkeypatch.setattr(train_module, "_validate", flat)
     events = []
     result = run_to_end(fit(tiny_config.replace(epochs=8, patience=2, split="none")), events.append)
-    epochs = [e for e in events if e.kind == "epoch" and e.metrics and "train_loss" in e.metrics]
+    epochs = [e.epoch for e in events if e.kind == "epoch"]
     # epoch 1 is the best; 2 and 3 bring nothing better: the run ends before epoch 4
-    assert len({e.epoch for e in epochs if e.message is None or "early stop" not in (e.message or "")}) == 3
-    assert any("early stop" in (e.message or "") for e in events)
+    assert epochs == [1, 2, 3]
+    said = [e.message for e in events if e.kind == "status"]
+    assert said == ["early stop after epoch 3: no better validation for 2 epoch(s) (best: epoch 1)"]
     assert result.best_epoch == 1
     rows = (json.loads(json.dumps(result.last_metrics)))
     assert rows["epoch"] == 3

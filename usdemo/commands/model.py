@@ -21,6 +21,9 @@ from usdemo.jobs import run_in_terminal
 BAR_KINDS = ("load", "step", "eval")  # the records a progress bar follows
 
 VARIANT_CHOICES = ("net1", "net2", "net3", "net4")
+OBJECTIVE_CHOICES = ("paper", "move", "move-rank")
+# the ablation also trains a variant with another objective, named variant-objective (net4-move)
+ABLATION_CHOICES = VARIANT_CHOICES + tuple(f"{v}-{o}" for o in OBJECTIVE_CHOICES[1:] for v in VARIANT_CHOICES)
 BACKBONE_CHOICES = ("vgg16", "vgg16_bn", "small")
 
 
@@ -31,6 +34,10 @@ def _number(kind, minimum):
 def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> None:
     if not ablation:
         p.add_argument("--variant", choices=VARIANT_CHOICES, help="Net1 S+P, Net2 S+F, Net3 S,P,F parallel, Net4 S+[P,F] (default net4)")
+        p.add_argument("--objective", choices=OBJECTIVE_CHOICES,
+                       help="paper: (S, P, F) -> y, the paper's (default); move: from the image and state now, the label "
+                            "after a move within the guidance bound (pairs of frames of one recording); move-rank: move "
+                            "and a ranking loss between two moves of one image")
     p.add_argument("--epochs", type=_number(int, 0), metavar="N", help="epochs of joint training (default 20, the paper's)")
     p.add_argument("--warm-start-epochs", type=_number(int, 0), metavar="N", help="epochs of the image-only warm start (default: as --epochs)")
     p.add_argument("--batch-size", type=_number(int, 1), metavar="N", help="batch size per process (default 20)")
@@ -48,6 +55,10 @@ def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> Non
     p.add_argument("--workers", type=_number(int, 0), metavar="N", help="DataLoader workers when frames are not cached (default 0 on a CPU, several on a GPU)")
     p.add_argument("--cache", choices=("auto", "yes", "no"), help="hold resized frames in memory (auto: if they fit 2 GiB)")
     p.add_argument("--threads", type=_number(int, 1), metavar="N", help="CPU threads per process")
+    p.add_argument("--class-weight", choices=("none", "balanced"),
+                   help="balanced: weigh each class by the inverse of its share of the training frames (default none)")
+    p.add_argument("--patience", type=_number(int, 1), metavar="N",
+                   help="early stopping: end training after N epochs without a better validation (default: off)")
 
 
 def add_parsers(sub) -> None:
@@ -89,7 +100,8 @@ def add_parsers(sub) -> None:
                    help="training runs per fold (the paper trained each network 5 times)")
     p.add_argument("--resume", action="store_true", help="go on with the ablation in --out (finished models are read back)")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--variants", nargs="+", choices=VARIANT_CHOICES, default=list(VARIANT_CHOICES))
+    p.add_argument("--variants", nargs="+", choices=ABLATION_CHOICES, default=list(VARIANT_CHOICES),
+                   help="models beside the image-only one (default net1-net4); net4-move is Net4 with --objective move")
     _training_options(p, ablation=True)
     p.set_defaults(handler="usdemo.commands.model:ablate")
 
@@ -101,7 +113,8 @@ _FIELDS = {
     "variant": "variant", "epochs": "epochs", "warm_start_epochs": "warm_start_epochs", "batch_size": "batch_size",
     "lr": "lr", "branch_lr_scale": "branch_lr_scale", "branch_init": "branch_init", "backbone": "backbone", "image_size": "image_size", "pretrained": "pretrained", "device": "device",
     "labels": "labels", "seed": "seed", "workers": "num_workers", "cache": "cache", "threads": "threads",
-    "val_subject": "val_subject", "split": "split", "keep_epochs": "keep_epochs",
+    "val_subject": "val_subject", "split": "split", "keep_epochs": "keep_epochs", "objective": "objective",
+    "patience": "patience", "class_weight": "class_weight",
 }
 
 
@@ -148,6 +161,8 @@ def train(args) -> int:
     def show(event) -> None:
         if main and event.kind == "epoch":
             tqdm.write(epoch_line(event))
+        elif main and event.kind == "status" and event.message:
+            tqdm.write(event.message)
 
     result = run_in_terminal(fit(cfg), unit="batch", stream=_terminal(main), on_progress=show, kinds=BAR_KINDS)
     if main and result is not None:

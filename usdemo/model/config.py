@@ -21,6 +21,9 @@ class TrainConfig:
     # "move" / "move-rank": from the image and state now, the label after a move within the bound.
     objective: str = "paper"
     stay_fraction: float = STAY_FRACTION  # move objectives: share of pairs that do not move (the frame's own label)
+    # "balanced": the loss weighs each class by the inverse of its share of the training frames, so a
+    # probability of 0.5 is the even-odds threshold even where good frames are rare (the paper: "none")
+    class_weight: str = "none"
     rank_weight: float = RANK_WEIGHT  # move-rank: weight of the ranking loss beside the per-pair label
     backbone: str = "vgg16"
     image_size: int | None = None  # None: the backbone's (224 for VGG-16, 64 for small)
@@ -81,6 +84,8 @@ class TrainConfig:
         if self.objective in MOVE_INPUTS and self.force_reference:
             raise ConfigError(f"objective {self.objective} scores moves of the 6-axis wrench: it takes no force reference "
                               "(drop --force-reference)")
+        if self.class_weight not in ("none", "balanced"):
+            raise ConfigError(f"class_weight must be none or balanced, not {self.class_weight!r}")
         if self.split not in SPLITS:
             raise ConfigError(f"unknown split {self.split!r}: choose one of {', '.join(SPLITS)}")
         if self.cache not in ("auto", "yes", "no"):

@@ -114,12 +114,13 @@ def make_loader(dataset: QualityDataset, batch_size: int, sampler=None, num_work
 
 def train_one_epoch(model, loader, optimizer, settings: StepSettings, ctx: DistContext, *,
                     generator: torch.Generator, stop=None, max_steps: int | None = None,
-                    stage: str = "", epoch: int = 0, epochs: int = 0, rank_weight: float = 0.0):
+                    stage: str = "", epoch: int = 0, epochs: int = 0, rank_weight: float = 0.0,
+                    class_weights: torch.Tensor | None = None):
     """Yields a ``step`` Progress per batch; returns {loss, accuracy, samples, seconds, stopped}.
 
     Batches are (S, P, F, y, rows) or, from a :class:`~usdemo.model.pairs.MoveDataset`,
     (S, P', F', y', rows, P_t, F_t); a ranked one adds ``rank_weight`` x the ranking loss
-    between the two moves of each image.
+    between the two moves of each image. ``class_weights`` (2,) weigh the cross-entropy per class.
     """
     model.train()
     steps = len(loader) if max_steps is None else min(len(loader), max_steps)
@@ -136,7 +137,7 @@ def train_one_epoch(model, loader, optimizer, settings: StepSettings, ctx: DistC
         p, f, y, *now = (t.to(settings.device, non_blocking=True) for t in (p, f, y, *now))
         with settings.autocast():
             logits = model(s, p, f, *now)
-        loss = nnf.cross_entropy(logits.float(), y)
+        loss = nnf.cross_entropy(logits.float(), y, weight=class_weights)
         if ranked:
             loss = loss + rank_weight * rank_loss(logits, y)
         optimizer.zero_grad(set_to_none=True)

@@ -444,6 +444,11 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
             start_stage, start_epoch = names.index(resume_ckpt["stage"]), int(resume_ckpt["epoch"])
             best, last_row = resume_ckpt.get("best"), dict(resume_ckpt.get("metrics") or {})
         train_set = data.dataset(split.train)
+        class_weights = None
+        if cfg.class_weight == "balanced":
+            share = np.bincount(frames.label[split.train], minlength=2) / max(1, len(split.train))
+            class_weights = torch.as_tensor(np.where(share > 0, 0.5 / np.maximum(share, 1e-12), 0.0),
+                                            dtype=torch.float32, device=device)
         global_epoch = sum(n for _, _, n in stages[:start_stage]) + start_epoch
         for si, (stage, variant, n_epochs) in enumerate(stages):
             if si < start_stage:
@@ -480,8 +485,9 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
             since_best = 0
             for epoch in range(first, n_epochs):
                 if (cfg.patience and si == len(stages) - 1 and best is not None and since_best >= cfg.patience):
-                    yield Progress("epoch", stage, epoch, n_epochs, metrics=last_row,
-                                   message=f"early stop: no better validation for {cfg.patience} epoch(s)")
+                    yield Progress("status", stage, epoch, n_epochs,
+                                   message=f"early stop after epoch {epoch}: no better validation for {cfg.patience} "
+                                           f"epoch(s) (best: epoch {best.get('epoch')})")
                     break
                 sampler.set_epoch(epoch)
                 if moves:
@@ -491,7 +497,7 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                 summary = yield from train_one_epoch(
                     train_model, loader, optimizer, settings, ctx, generator=gen, stop=stop,
                     max_steps=cfg.max_steps, stage=stage, epoch=epoch + 1, epochs=n_epochs,
-                    rank_weight=cfg.rank_weight if cfg.objective == "move-rank" else 0.0)
+                    rank_weight=cfg.rank_weight if cfg.objective == "move-rank" else 0.0, class_weights=class_weights)
                 if summary["stopped"]:
                     result = FitResult(cfg.out, folder.best, folder.last, -1, best or {}, {}, split_info, True, last_row)
                     yield Progress("stopped", stage, epoch + 1, n_epochs, result=result,
