@@ -27,6 +27,23 @@ def _bound_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed; same seed, same proposals (default 0)")
 
 
+# The margin's defaults (usdemo.guide.margin; a test keeps them equal): importing the guide
+# package here would load torch for every command.
+MARGIN_PASSES, MARGIN_CONFIDENCE, MIN_GAIN = 32, 0.9, 0.01
+
+
+def _margin_options(p: argparse.ArgumentParser) -> None:
+    m = p.add_argument_group("accept rule", "a model's move is proposed only when its gain over where the probe is "
+                             "holds in its own dropout samples (docs/guidance.md, the accept rule)")
+    m.add_argument("--margin-passes", type=number(int, low=2), default=MARGIN_PASSES, metavar="T",
+                   help=f"dropout passes of the model's head per decision (default {MARGIN_PASSES})")
+    m.add_argument("--margin-confidence", type=number(float, low=0.5, high=1.0, high_open=True), default=MARGIN_CONFIDENCE,
+                   metavar="C", help="move only when the gain is > 0 in at least this fraction of the passes "
+                   f"(default {MARGIN_CONFIDENCE:g})")
+    m.add_argument("--min-gain", type=number(float, low=0.0, high=1.0), default=MIN_GAIN, metavar="G",
+                   help=f"move only when the mean gain in Q is at least this (default {MIN_GAIN:g})")
+
+
 def add_parsers(sub) -> None:
     """Add guide, guide-eval and guide-sets to an argparse subparsers object."""
     p = sub.add_parser(
@@ -40,6 +57,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--frames", metavar="A:B:STEP", help="frames to guide on, Python slice rules (default: 20 spread frames)")
     p.add_argument("--sampler", choices=SAMPLER_CHOICES, default="cem", help="how candidates are drawn (default cem)")
     _bound_options(p)
+    _margin_options(p)
     p.add_argument("--json", metavar="OUT.json", help="write every decision as JSON here")
     p.add_argument("--with-candidates", action="store_true", help="with --json: include every candidate and its Q")
     p.add_argument("--threads", type=number(int, low=1), metavar="N",
@@ -89,6 +107,12 @@ def add_parsers(sub) -> None:
     p.set_defaults(handler="usdemo.commands.guide:guide_sets")
 
 
+def _margin(args):
+    from usdemo.guide.margin import MarginRule
+
+    return MarginRule(args.margin_passes, args.margin_confidence, args.min_gain, args.seed)
+
+
 def _bound(args):
     from usdemo.guide.geometry import Bound
 
@@ -105,14 +129,9 @@ def _checkpoint(path: str) -> str:
 
 
 def _line(d) -> str:
-    from usdemo.guide.geometry import geodesic_deg
-
-    turn = geodesic_deg(d.current.quat_wxyz, d.proposed.quat_wxyz)
     where = f"frame {d.frame}: " if d.frame is not None else ""
-    move = (f"turn {turn:.1f} deg, Fz {d.current.wrench[2]:.1f} -> {d.proposed.wrench[2]:.1f} N" if d.accepted
-            else "stay (no candidate beats the current Q)")
-    return (f"{where}Q {d.current.q:.2f} -> {d.proposed.q:.2f}: {move} "
-            f"({d.sampler}, {d.evaluations} evaluations, {d.seconds * 1e3:.1f} ms)")
+    return (f"{where}Q {d.current.q:.2f} -> {d.proposed.q:.2f}: {d.advice} "
+            f"({d.why}; {d.sampler}, {d.evaluations} evaluations, {d.seconds * 1e3:.1f} ms)")
 
 
 def _write_json(path: str | None, payload: dict) -> None:
@@ -136,7 +155,7 @@ def guide(args) -> int:
     from usdemo.guide.threads import apply_thread_policy
 
     apply_thread_policy(args.threads, rig_running=args.live)
-    g = load_guide(_checkpoint(args.checkpoint), args.sampler, args.n, _bound(args), args.seed)
+    g = load_guide(_checkpoint(args.checkpoint), args.sampler, args.n, _bound(args), args.seed, _margin(args))
     if not args.live:
         from usdemo.guide.jobs import guide_recording
 

@@ -4,7 +4,10 @@ Each proposal is two messages to every connected client: a TRANSFORM (device
 ``ProbeTarget``) whose rotation is the proposed probe orientation (the translation is
 zero: no sensor of the rig measures the probe's position), and a STRING (device
 ``GuideQuality``) holding JSON: ``{"q": proposed Q, "q_current": Q now, "wrench":
-[6 numbers], "accepted": true|false, "sampler": name}``.
+[6 numbers], "accepted": true|false, "sampler": name, "advice": the proposal in words
+("stay: no better pose within reach" when staying), "why": which test decided,
+"turn": {"tilt_deg", "toward", "pitch_deg", "roll_deg", "twist_deg", "total_deg"},
+"margin": {"passes", "gain_mean", "gain_low", ...} or null}`` (usdemo.guide.decision).
 
 The server binds to 127.0.0.1 unless another address is given. pyigtl packs the
 messages; the socket is written directly (pyigtl's own server silently drops the oldest
@@ -83,9 +86,11 @@ class ProposalSender:
 
     def messages(self, decision) -> list:
         p = decision.proposed
+        d = decision.to_dict()
         text = json.dumps({"q": round(float(p.q), 6), "q_current": round(float(decision.current.q), 6),
                            "wrench": [round(float(v), 6) for v in p.wrench], "accepted": bool(decision.accepted),
-                           "sampler": decision.sampler})
+                           "sampler": decision.sampler, "advice": d["advice"], "why": d["why"], "turn": d["turn"],
+                           "margin": d["margin"]})
         return [self._pyigtl.TransformMessage(transform_matrix(p.quat_wxyz), device_name=TRANSFORM_DEVICE),
                 self._pyigtl.StringMessage(text, device_name=STRING_DEVICE)]
 

@@ -4,8 +4,9 @@
 generator seeded by ``seed``, so frame i shows exactly what ``usdemo guide CKPT REC
 --frames i --seed SEED`` prints, in whatever order frames are visited.
 :func:`decision_view` turns a decision into the numbers a view draws (the angles of
-usdemo.quaternion, the turn in degrees, the wrench Fz first, the candidate cloud as
-orientation offsets). The live loop on an acquisition that is already running (the
+usdemo.quaternion, the turn in degrees split into tilt and twist about the beam, the
+proposal in words, the margin, the wrench Fz first, the candidate cloud as orientation
+offsets). The live loop on an acquisition that is already running (the
 Acquire tab's) is :func:`usdemo.guide.live.guide_acquisition`, the one the command line
 runs too.
 """
@@ -100,8 +101,10 @@ def decision_view(d: Decision) -> dict:
     return {
         "frame": d.frame, "sampler": d.sampler, "n": int(len(c.q)), "evaluations": int(d.evaluations),
         "ms": 1e3 * d.seconds, "q_current": float(cur.q), "q_proposed": float(prop.q), "accepted": bool(d.accepted),
+        "advice": d.advice, "why": d.why, "q_best": d.q_best,
+        "margin": None if d.margin is None else d.margin.to_dict(),
         "angles_current": angles[0], "angles_proposed": angles[1],
-        "turn_deg": float(geodesic_deg(cur.quat_wxyz, prop.quat_wxyz)),
+        "turn_deg": float(geodesic_deg(cur.quat_wxyz, prop.quat_wxyz)), "turn": d.turn(),
         "force_names": FORCE_NAMES, "force_current": np.asarray(cur.wrench)[order],
         "force_proposed": np.asarray(prop.wrench)[order],
         "offsets_deg": offsets, "candidate_q": np.asarray(c.q), "best": int(c.best),

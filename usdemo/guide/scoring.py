@@ -5,6 +5,10 @@ is computed once (:meth:`QualityNet.embed_image`) and the pose/force branch and 
 run for all candidates in one batch (:meth:`QualityNet.head_from_embedding`). The
 paper's way, the whole network per candidate, is :class:`FullForwardScorer`, kept for
 the benchmark and for the test that both give the same numbers.
+
+:meth:`Scorer.dropout_q` gives the model's own spread for the accept rule's margin
+(usdemo/guide/margin.py): the head run with its dropout drawing masks, one mask per pass
+shared by every row of the pass.
 """
 
 from __future__ import annotations
@@ -47,6 +51,10 @@ class Scorer(abc.ABC):
         quats, wrenches = np.atleast_2d(quats), np.atleast_2d(wrenches)
         self.evaluations += len(quats)
         return np.asarray(self._score(quats, wrenches), dtype=np.float64)
+
+    def dropout_q(self, quats: np.ndarray, wrenches: np.ndarray, passes: int, seed: int) -> np.ndarray | None:
+        """(passes, K) quality of K states with the model's dropout on, or None: this scorer has no spread."""
+        return None
 
 
 def image_tensor(image: np.ndarray, size: int) -> torch.Tensor:
@@ -127,6 +135,43 @@ class ModelScorer(Scorer):
                 out.append(torch.softmax(self._logits(p, f), dim=1)[:, 1].double().numpy())
         return np.concatenate(out) if out else np.zeros(0)
 
+    def dropout_q(self, quats, wrenches, passes, seed):
+        """(passes, K) Q of K states with the head's dropout drawing masks (None without dropout in the head).
+
+        The embedding stays the eval-mode one of ``begin``. In each pass every dropout layer of
+        the head draws one mask and applies it to all K rows alike (a hook replaces the layer's
+        eval-mode identity with ``x * mask / keep``), so the K states of a pass are compared
+        under one sample of the model: two equal states score exactly alike in every pass. The
+        masks come from a generator seeded by ``seed``. Not counted in ``evaluations``.
+        """
+        drops = [m for m in self.model.head.modules() if isinstance(m, torch.nn.Dropout) and m.p > 0.0]
+        if not drops:
+            return None
+        if self._embedding is None:
+            raise RuntimeError("ModelScorer.dropout_q before begin(image)")
+        if self.moves and self._state is None:
+            raise RuntimeError("a move model scores moves from a state: call set_state(current) after begin(image)")
+        quats, wrenches = np.atleast_2d(quats), np.atleast_2d(wrenches)
+        k, passes = len(quats), int(passes)
+        generator = torch.Generator().manual_seed(int(seed))
+
+        def shared_mask(module, inputs, output):
+            x = inputs[0]
+            keep = 1.0 - module.p
+            mask = torch.bernoulli(torch.full((passes, *x.shape[1:]), keep, dtype=x.dtype), generator=generator)
+            return x * (mask / keep).repeat_interleave(k, dim=0)  # rows are laid out pass by pass
+
+        handles = [m.register_forward_hook(shared_mask) for m in drops]
+        try:
+            with torch.inference_mode():
+                p = torch.as_tensor(np.tile(quats, (passes, 1)), dtype=torch.float32)
+                f = torch.as_tensor(np.tile(wrenches, (passes, 1)), dtype=torch.float32)
+                q = torch.softmax(self._logits(p, f), dim=1)[:, 1].double().numpy()
+        finally:
+            for h in handles:
+                h.remove()
+        return q.reshape(passes, k)
+
 
 class FullForwardScorer(ModelScorer):
     """The paper's way: the whole network (image encoder included) for every candidate."""
@@ -148,6 +193,14 @@ class FullForwardScorer(ModelScorer):
                 f = torch.as_tensor(wrenches[i:i + 1], dtype=torch.float32)
                 out[i] = float(torch.softmax(self.model(self._image, p, f, *now), dim=1)[0, 1])
         return out
+
+    def dropout_q(self, quats, wrenches, passes, seed):
+        with torch.inference_mode():
+            self._embedding = self.model.embed_image(self._image)
+        try:
+            return super().dropout_q(quats, wrenches, passes, seed)
+        finally:
+            self._embedding = None
 
 
 class FunctionScorer(Scorer):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from html import escape
 
 import numpy as np
 import pyqtgraph as pg
@@ -302,16 +303,17 @@ class GuideView(QWidget):
             xs = sorted(self.decisions)
             self.proposal_dots.setData([x + 1 for x in xs], [self.decisions[x].proposed.q for x in xs])
         self.gauge.set_values(v["q_current"], v["q_proposed"])
-        move = (f"turn {v['turn_deg']:.1f}°, Fz {v['force_current'][0]:.1f} → {v['force_proposed'][0]:.1f} N"
-                if v["accepted"] else "stay: no candidate beats the current Q")
-        self.overlay.setText(f"Q {v['q_current']:.2f} → {v['q_proposed']:.2f}\n{move}")
+        move = v["advice"]
+        lines = move.replace(", twist", "\ntwist").replace(", Fz", "\nFz")  # the overlay is narrow: a line each
+        self.overlay.setText(f"Q {v['q_current']:.2f} → {v['q_proposed']:.2f}\n{lines}")
         self.overlay.setColor(q_colour(v["q_current"]))
         self.frame_label.setText(f"frame {frame + 1} of {self.guide.n_frames if self.guide else '-'}")
         self.info.setText(
-            f"<b>Q now {v['q_current']:.3f}</b>, proposal {v['q_proposed']:.3f}<br>{move}<br>"
+            f"<b>Q now {v['q_current']:.3f}</b>, proposal {v['q_proposed']:.3f}<br><b>{escape(move)}</b><br>"
+            f"{escape(v['why'])}<br>"
             f"sampler <b>{v['sampler']}</b>, N {v['n']}, {v['evaluations']} evaluations, "
             f"decision {v['ms']:.1f} ms")
-        self.orientation.set_angles(v["angles_current"], v["angles_proposed"], v["turn_deg"])
+        self.orientation.set_angles(v["angles_current"], v["angles_proposed"], v["turn_deg"], v["turn"])
         self.forces.set_forces(v["force_names"], v["force_current"], v["force_proposed"])
         self.cloud.set_candidates(v["offsets_deg"], v["candidate_q"], v["best"], v.get("cloud"))
 

@@ -85,7 +85,8 @@ class OrientationView(pg.PlotWidget):
         self.text = pg.TextItem(color="#222", anchor=(0, 0))
         self.addItem(self.text)
 
-    def set_angles(self, current: np.ndarray, proposed: np.ndarray, turn_deg: float) -> None:
+    def set_angles(self, current: np.ndarray, proposed: np.ndarray, turn_deg: float, turn=None) -> None:
+        """``turn``: the move as tilt and twist (usdemo.guide.advice.Turn), shown above the angles."""
         (t0, r0, p0), (t1, r1, p1) = current, proposed
         self.current.setData([r0], [p0])
         self.proposed.setData([r1], [p1])
@@ -97,9 +98,18 @@ class OrientationView(pg.PlotWidget):
         self.setXRange(r0 - span, r0 + span, padding=0)
         self.setYRange(p0 - span, p0 + span, padding=0)
         names = ANGLE_NAMES
-        self.text.setText(f"turn {turn_deg:.1f}°\n{names[0]} {t0:.1f}° → {t1:.1f}°\n{names[1]} {r0:.1f}° → {r1:.1f}°\n"
+        head = f"turn {turn_deg:.1f}°" if turn is None else _turn_lines(turn)
+        self.text.setText(f"{head}\n{names[0]} {t0:.1f}° → {t1:.1f}°\n{names[1]} {r0:.1f}° → {r1:.1f}°\n"
                           f"{names[2]} {p0:.1f}° → {p1:.1f}°")
         self.text.setPos(r0 - span, p0 + span)
+
+
+def _turn_lines(turn) -> str:
+    """Tilt (with the side the beam tips toward) and twist about the beam, one line each."""
+    tilt = f"tilt {turn.tilt_deg:.1f}° toward {turn.toward}" if turn.toward else "no tilt"
+    if abs(turn.twist_deg) < 0.05:
+        return f"{tilt}\nno twist"
+    return f"{tilt}\ntwist {abs(turn.twist_deg):.1f}° {'clockwise' if turn.twist_deg > 0 else 'anticlockwise'}"
 
 
 class ForceBars(pg.PlotWidget):
