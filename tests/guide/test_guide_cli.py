@@ -25,6 +25,23 @@ def test_guide_on_a_recording_writes_the_documented_json(tiny_run, tmp_path, cap
     for d in doc["decisions"]:
         assert set(d["current"]) == set(d["proposed"]) == {"quat_wxyz", "wrench", "q"}
         assert d["sampler"] == "paper" and d["evaluations"] <= 51
+        m = d["margin"]  # a model with dropout: the accept rule's margin, as the CLI line says it
+        assert m["passes"] == 32 and m["move"] == d["accepted"] and f"over {m['passes']} dropout passes" in d["why"]
+        assert set(d["turn"]) == {"tilt_deg", "toward", "pitch_deg", "roll_deg", "twist_deg", "total_deg"}
+        assert d["advice"] in printed and d["why"] in printed
+        assert (d["advice"] == "stay: no better pose within reach") == (not d["accepted"])
+
+
+def test_guide_takes_the_margins_parameters(tiny_run, tmp_path, capsys):
+    out = tmp_path / "g.json"
+    rc = main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--frames", "0", "--n", "30",
+               "--margin-passes", "8", "--margin-confidence", "0.75", "--min-gain", "0", "--json", str(out)])
+    assert rc == 0
+    m = json.loads(out.read_text())["decisions"][0]["margin"]
+    assert (m["passes"], m["confidence"], m["min_gain"]) == (8, 0.75, 0.0)
+    with pytest.raises(SystemExit):
+        main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--margin-confidence", "1"])
+    assert "--margin-confidence: must be in [0.5, 1.0), got 1" in capsys.readouterr().err
 
 
 def test_guide_needs_a_recording_or_live(tiny_run, capsys):

@@ -49,6 +49,21 @@ def test_proposal_read_back_by_pyigtl():
     assert payload["q"] == pytest.approx(d.proposed.q, abs=1e-6)
     assert payload["q_current"] == pytest.approx(d.current.q, abs=1e-6)
     assert payload["wrench"] == pytest.approx(list(d.proposed.wrench), abs=1e-6)
+    assert payload["accepted"] and payload["advice"] == d.advice and payload["advice"].startswith("tilt ")
+    assert payload["turn"] == d.to_dict()["turn"] and payload["margin"] is None and payload["why"] == d.why
+
+
+def test_a_stay_says_so_in_the_string_message():
+    from usdemo.guide.margin import STAY
+
+    still = Guide(FunctionScorer(lambda q, w, ctx: np.zeros(len(q))), make_sampler("cem"), Bound(), n=20)
+    d = still.decide(None, [0.9, 0.1, -0.2, 0.3], [0, 0, 6.0, 0, 0, 0])
+    with ProposalSender(port=0) as sender:
+        transform, text = sender.messages(d)
+    payload = json.loads(text.string)
+    assert payload["advice"] == "stay: no better pose within reach" == STAY and payload["accepted"] is False
+    assert payload["q"] == payload["q_current"]
+    assert np.allclose(transform.matrix[:3, :3], Rotation.from_quat(d.current.quat_wxyz, scalar_first=True).as_matrix())
 
 
 def test_a_busy_port_is_a_clear_error():

@@ -58,7 +58,8 @@ class Margin:
     def why(self) -> str:
         """One line: the gain, its bound, the passes, and which test decided."""
         pct = f"{100 * (1 - self.confidence):g} %"
-        figures = f"gain {self.gain_mean:+.4f}, {pct} quantile {self.gain_low:+.4f} over {self.passes} dropout passes"
+        figures = (f"gain {_signed(self.gain_mean)}, {pct} quantile {_signed(self.gain_low)} "
+                   f"over {self.passes} dropout passes")
         if self.move:
             return figures
         if self.gain_low <= 0.0:
@@ -99,6 +100,11 @@ class MarginRule:
         if q is None:
             return None
         return margin_of(q[:, 0] - q[:, 1], self.confidence, self.min_gain)
+
+
+def _signed(x: float) -> str:
+    """A gain in Q: four decimals, or two significant digits below 0.001 (a tiny gain is not 0)."""
+    return f"{x:+.4f}" if x == 0.0 or abs(x) >= 1e-3 else f"{x:+.1e}"
 
 
 def margin_of(gains: np.ndarray, confidence: float = DEFAULT_CONFIDENCE, min_gain: float = DEFAULT_MIN_GAIN) -> Margin:
