@@ -1,6 +1,7 @@
 """The Model tab from its buttons (pytest-qt, offscreen): train and stop and resume, curves, the runs table,
 an evaluation, errors shown in the tab, the guide view's overlays equal to `usdemo guide`, live guidance."""
 
+import html
 import json
 import time
 
@@ -153,7 +154,12 @@ def test_guide_view_overlays_equal_usdemo_guide(qtbot, study, tmp_path, capsys):
     assert view.cloud.n == 80 and len(view.cloud.chosen.data) == 1
     heights = view.forces.proposed.opts["height"]
     assert heights[0] == pytest.approx(cli["proposed"]["wrench"][2], abs=1e-5)  # Fz first
-    assert f"turn {view.shown['turn_deg']:.1f}°" in view.orientation.text.toPlainText()
+    # the proposal in the words of `usdemo guide`, why it moved or stayed, the turn as tilt and twist
+    assert html.escape(cli["advice"]) in view.info.text() and html.escape(cli["why"]) in view.info.text()
+    assert cli["advice"].split(", ")[0] in view.overlay.toPlainText()
+    turn = cli["turn"]
+    tilt = f"tilt {turn['tilt_deg']:.1f}° toward {turn['toward']}" if turn["toward"] else "no tilt"
+    assert view.orientation.text.toPlainText().startswith(tilt)
     assert len(view.q_curve.getData()[0]) > 20 and view.labels_strip.image is not None
     # Frames are numbered from 1 on screen, as in the Annotate tab: `--frames 17` is frame 18 here.
     assert view.frame_label.text().startswith("frame 18 of ")
