@@ -240,6 +240,7 @@ proposals actually gives a good image (closed loop), which the paper could not.
 ```
 usdemo guide RUN/best.pt scan.h5 [--frames 0:600:30] [--sampler paper|cem|gmm|random|uniform]
              [--n 1000] [--bound-deg 10] [--bound-force 3] [--fz-min 1] [--seed 0] [--json OUT.json]
+             [--margin-passes 32] [--margin-confidence 0.9] [--min-gain 0.01]
 usdemo guide RUN/best.pt --live [--rig RIG.toml | --simulate] [--igtl-port 18945] [--igtl-host 127.0.0.1]
              [--decisions N] [--duration S]
 usdemo guide-eval RUN/best.pt --subjects 5 6 [--starts 100] [--steps 10] [--sampler paper cem:200 ...] [--json OUT.json]
@@ -262,17 +263,65 @@ usdemo guide-sets RUN [DATA ...]
   fall within the bound (uniform draws fill in where too few do; counted in `info.fallback`);
   `uniform` is the best of N uniform draws in the bound; `random` is one uniform move that
   ignores the model (the baseline).
-- **The accept rule**: the best candidate is proposed when its Q beats the current Q;
-  otherwise the proposal is to stay (`"accepted": false`). The paper keeps the best of N.
+- **The accept rule**: the paper keeps the best of N. But the best of N always scores a
+  little above where the probe is, even for a model whose Q hardly depends on pose and force
+  (the largest of 1000 near-equal numbers), so usdemo proposes a model's best candidate only
+  when its gain is larger than what the model cannot tell apart (`usdemo/guide/margin.py`).
+  The image embedding is computed once, without dropout, as for scoring; then the head runs
+  `--margin-passes` times (32) with its dropout drawing masks (MC dropout), the best
+  candidate and the current state under the same mask in each pass, which gives 32 paired
+  gains q_best - q_now (a state's gain over itself is exactly 0 in every pass). The move is
+  proposed when the gains' (1 - `--margin-confidence`) quantile is above 0 (a gain in at
+  least 90 % of the model's dropout samples) and their mean is at least `--min-gain` (0.01
+  of Q); otherwise the proposal is **"stay: no better pose within reach"**
+  (`"accepted": false`). A quantile, not a confidence bound of the mean gain: that bound
+  shrinks as 1/sqrt(passes), so with enough passes it would pass any gain however small
+  beside the model's spread. The minimum is needed too: the paired gain's spread shrinks
+  with the gain itself, so a model whose Q barely depends on pose and force is *sure* of its
+  tiny gains (1e-4 of Q, say), and only the minimum stops it; 0.01 of p(good) is far below
+  any gain worth moving the probe for. 32 passes are 64 rows of the head, well under a
+  millisecond beside the embedding, and put the 10 % quantile between the 3rd and 4th
+  smallest gain. The masks are seeded by `--seed` at every decision, so a decision's margin
+  depends on its own image and state only. A scorer without dropout (the oracle's q*, a
+  model trained without dropout) moves when the best Q beats the current Q; `random` always
+  moves. `"why"` says which test decided, `"margin"` holds the figures (`gain_mean`,
+  `gain_low` the quantile, `gain_std`, `p_gain` the fraction of passes with a gain,
+  `passes`, `confidence`, `min_gain`, `move`; null without dropout) and `"q_best"` the best
+  candidate's Q whether proposed or not. Closed-loop results measured before the margin
+  (the results name the commit that measured them) used the plain rule for the models too.
+- **The proposal in words** (`"advice"`: the same text in the command's output, the JSON,
+  the Guide view and the OpenIGTLink STRING), e.g. `tilt 6.2 deg toward +x (pitch +6.1,
+  roll -1.0), twist 3.1 deg clockwise, Fz 5.1 -> 7.9 N`, or `stay: no better pose within
+  reach`. The move R_t^-1 R' (probe frame: +z the beam into the patient, +x the image's
+  lateral axis, columns left to right, +y out of the image plane) is split with scipy's
+  `Rotation` into a swing about an axis perpendicular to the beam and a twist about the
+  beam (swing-twist decomposition, `usdemo/guide/advice.py`). **Tilt** is the swing: how far
+  the beam axis tips and toward which side of the probe (+x, -y, +x+y, ...), as its *pitch*
+  (about the probe's y: the beam swings within the image plane, toward +x when positive)
+  and *roll* (about its x: the beam leaves the image plane, toward -y when positive), the
+  names every view gives the angles; these the IMU references to gravity. **Twist** is the
+  turn about the beam, clockwise seen from the handle (looking along the beam) when
+  positive; about a near-vertical beam it is a change of heading, which a 6-axis IMU does
+  not reference. `"turn"` holds the numbers (`tilt_deg`, `toward`, `pitch_deg`, `roll_deg`,
+  `twist_deg`, `total_deg` the geodesic angle; all 0 when staying).
 - **Speed**: one image embedding per decision (`embed_image`), then the (P, F) branch and head
   for all candidates in one batch (`head_from_embedding`).
 - **Live**: the rig (a rig file, or the simulated rig) runs as for recording; each new frame,
   with the pose and force sampled nearest its time, gets a proposal, at most `--rate` a second.
   Each proposal is sent over OpenIGTLink to every connected client (3D Slicer's OpenIGTLinkIF, a
   robot): a TRANSFORM `ProbeTarget` with the proposed orientation (translation zero: no sensor
-  measures the position) and a STRING `GuideQuality` holding JSON `{"q", "q_current",
-  "wrench", "accepted", "sampler"}`. The server listens on 127.0.0.1 unless `--igtl-host` says
-  otherwise.
+  measures the position; the current orientation when staying) and a STRING `GuideQuality`
+  holding JSON `{"q", "q_current", "wrench", "accepted", "sampler", "advice", "why", "turn",
+  "margin"}`, the decision's fields of the same names: `"advice"` is the proposal in words,
+  exactly `stay: no better pose within reach` when staying. The server listens on 127.0.0.1
+  unless `--igtl-host` says otherwise.
+
+`usdemo guide` prints a line per frame:
+
+```
+frame 120: Q 0.21 -> 0.83: tilt 6.2 deg toward +x (pitch +6.1, roll -1.0), twist 3.1 deg clockwise, Fz 5.1 -> 7.9 N (gain +0.6100, 10 % quantile +0.4800 over 32 dropout passes; cem, 1001 evaluations, 4.1 ms)
+frame 150: Q 0.86 -> 0.86: stay: no better pose within reach (gain +0.0031, 10 % quantile -0.0012 over 32 dropout passes: within the model's spread; cem, 1001 evaluations, 4.0 ms)
+```
 
 A decision in JSON (`guide --json`; `--with-candidates` adds every candidate and its Q):
 
@@ -280,7 +329,13 @@ A decision in JSON (`guide --json`; `--with-candidates` adds every candidate and
 {"sampler": "cem", "frame": 120,
  "current":  {"quat_wxyz": [0.97, -0.08, -0.01, 0.24], "wrench": [-1.05, 1.1, 5.09, -0.06, -0.06, 0.0], "q": 0.21},
  "proposed": {"quat_wxyz": [0.98, -0.05, -0.01, 0.19], "wrench": [-0.37, 0.59, 7.91, 0.01, 0.06, 0.0], "q": 0.83},
- "accepted": true, "evaluations": 1001, "n_candidates": 1000, "seconds": 0.004, "embed_s": 0.003, "info": {"rounds": 4}}
+ "accepted": true,
+ "advice": "tilt 6.2 deg toward +x (pitch +6.1, roll -1.0), twist 3.1 deg clockwise, Fz 5.1 -> 7.9 N",
+ "why": "gain +0.6100, 10 % quantile +0.4800 over 32 dropout passes", "q_best": 0.83,
+ "margin": {"passes": 32, "gain_mean": 0.61, "gain_low": 0.48, "gain_std": 0.09, "p_gain": 1.0,
+            "confidence": 0.9, "min_gain": 0.01, "move": true},
+ "turn": {"tilt_deg": 6.2, "toward": "+x", "pitch_deg": 6.1, "roll_deg": -1.0, "twist_deg": 3.1, "total_deg": 6.9},
+ "evaluations": 1001, "n_candidates": 1000, "seconds": 0.004, "embed_s": 0.003, "info": {"rounds": 4}}
 ```
 
 (the numbers above show the shape only.) In Python, the same as a job (usdemo/jobs.py):
@@ -308,9 +363,8 @@ state: {success}. Every phantom call is in `usdemo/guide/phantom_env.py`.
 - Methods on the same starts and noise seeds: each sampler with the model's Q; `oracle`, the
   same sampler scoring with q* itself (it even knows the unreported slide); and three floors:
   `stay` (hold the probe), `random` (one uniform move within the bound, always taken) and
-  `random-accept` (one uniform candidate, taken only when the model's Q prefers it to where
-  the probe is: the samplers' own accept rule, so a sampler is judged against chance under
-  the same rule).
+  `random-accept` (one uniform candidate, taken only when the samplers' own accept rule
+  takes it, so a sampler is judged against chance under the same rule).
 - Every rate carries a Wilson 95 % interval; methods are compared on the same starts with
   McNemar's exact test. Also reported: the step a success first reached a good image, per
   start kind and subject, the Spearman correlation of Q with q* over each decision's
