@@ -51,8 +51,10 @@ class RunDetail(QWidget):
         self.roc_note.setWordWrap(True)
         self.source = QLabel()
         self.source.setWordWrap(True)
+        self.sensitivity = QLabel()
+        self.sensitivity.setWordWrap(True)
         side = QVBoxLayout()
-        for w in (self.source, self.confusion, self.per_subject):
+        for w in (self.source, self.sensitivity, self.confusion, self.per_subject):
             side.addWidget(w)
         side.addWidget(self.roc, 1)
         side.addWidget(self.roc_note)
@@ -68,6 +70,10 @@ class RunDetail(QWidget):
         self.title.setText(f"<b>{run.name}</b>: {s['variant']} on {s['backbone']} {s['image size']} px, "
                            f"validation {s['validation']} — {run.status()}")
         self.curves.set_history(run.history, run.name)
+        figure = run.sensitivity()
+        line = figure["line"][:1].upper() + figure["line"][1:]
+        self.sensitivity.setText(line)
+        self.sensitivity.setStyleSheet("color:#b00020;" if figure["flat"] else "")
         report = evaluation or run.report
         if evaluation:
             self.source.setText(f"Evaluated on {', '.join(evaluation.get('evaluated', []))}"

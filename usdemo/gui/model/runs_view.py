@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from PySide6.QtCore import Qt, Signal
+from PySide6.QtGui import QColor
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
@@ -25,7 +26,18 @@ from usdemo.gui.worker import JobWorker
 from usdemo.model import runs as core
 
 COLUMNS = ["run", "model", "backbone", "size", "epochs", "lr", "batch", "validation", "val acc.", "val bal. acc.",
-           "val ROC-AUC", "test", "test acc.", "test bal. acc.", "status"]
+           "val ROC-AUC", "P/F ratio", "test", "test acc.", "test bal. acc.", "status"]
+RATIO_HELP = ("Pose/force sensitivity over the logit's spread across frames (usdemo.model.sensitivity): how much Q "
+              "changes when only the pose and force move within the guidance bound. Near zero (\"flat\") the model "
+              "cannot rank moves and guidance refuses it; \"-\": the run predates the figure")
+
+
+def ratio_cell(figure: dict) -> str:
+    """The P/F ratio column: the ratio, marked flat where guidance refuses the run; "-" when unknown."""
+    ratio = figure.get("ratio")
+    if not isinstance(ratio, (int, float)) or ratio != ratio:
+        return "-"
+    return f"{ratio:.3g} flat" if figure.get("flat") else f"{ratio:.3g}"
 
 
 class RunsView(QWidget):
@@ -100,14 +112,22 @@ class RunsView(QWidget):
 
     def refresh(self) -> None:
         self.runs = core.list_runs(self.study.runs_dir)
-        rows = []
+        rows, figures = [], []
         for r in self.runs:
-            s, b, t = r.settings(), r.best(), r.test()
+            s, b, t, f = r.settings(), r.best(), r.test(), r.sensitivity()
             rows.append([r.name, s["variant"], s["backbone"], s["image size"], f"{s['warm epochs']}+{s['epochs']}",
                          s["lr"], s["batch"], s["validation"], b["accuracy"], b["balanced_accuracy"], b["roc_auc"],
-                         s["test"], t["accuracy"], t["balanced_accuracy"], r.status()])
+                         ratio_cell(f), s["test"], t["accuracy"], t["balanced_accuracy"], r.status()])
+            figures.append(f)
         self.table.blockSignals(True)
         fill_table(self.table, COLUMNS, rows)
+        column = COLUMNS.index("P/F ratio")
+        self.table.horizontalHeaderItem(column).setToolTip(RATIO_HELP)
+        for row, f in enumerate(figures):
+            item = self.table.item(row, column)
+            item.setToolTip(f["line"])
+            if f["flat"]:
+                item.setForeground(QColor("#b00020"))
         self.table.blockSignals(False)
         names = [r.name for r in self.runs]
         for box, default in ((self.compare_a, 1), (self.compare_b, 0)):
