@@ -62,6 +62,7 @@ def test_guide_eval_is_deterministic_for_a_seed(tiny_run):
     assert cem["counts"]["starts"] == 3 and cem["evaluations_per_decision"] == 31
     assert set(cem["per_kind"]) == {"pose", "force", "both"} and "spearman_q_qstar" in cem
     assert [s["kind"] for s in first["starts_detail"]] == ["pose", "force", "both"]
+    assert first["margin"] == {"passes": 32, "confidence": 0.9, "min_gain": 0.01, "seed": cfg.seed}
     assert all(len(cem["reachable"]["ci95"] or [0, 1]) == 2 for cem in first["methods"])
     other = run_to_end(guide_eval(cfg.__class__(**{**cfg.__dict__, "seed": 5})))
     assert [s["q_start"] for s in other["starts_detail"]] != [s["q_start"] for s in first["starts_detail"]]
@@ -112,6 +113,7 @@ def test_random_accept_floor_uses_the_samplers_accept_rule(tiny_run):
     floor, cem = methods["random-accept"], methods["cem:30"]
     assert floor.scorer == "model" and floor.n == 1 and floor.guide.sampler.uses_model and cem.guide.sampler.uses_model
     assert not methods["random"].guide.sampler.uses_model  # the unconditional floor always moves
+    assert floor.guide.margin == cem.guide.margin  # and the same margin on the model's gain
     # the same rule as the samplers': a scorer that likes where the probe is keeps it there
     here = np.array([1.0, 0.0, 0.0, 0.0])
     keeps = FunctionScorer(lambda q, w, ctx: -np.linalg.norm(np.asarray(q) - here, axis=1), "prefers-here")

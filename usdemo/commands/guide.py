@@ -94,6 +94,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--sampler", nargs="+", default=["cem"], metavar="NAME[:N]",
                    help="sampler(s) to compare, each with its own N if given, e.g. paper cem:200 (default cem)")
     _bound_options(p)
+    _margin_options(p)
     p.add_argument("--json", metavar="OUT.json", help="write the result (every method, the starts) as JSON here")
     p.set_defaults(handler="usdemo.commands.guide:guide_eval")
 
@@ -205,7 +206,8 @@ def guide_eval(args) -> int:
     from usdemo.jobs import run_in_terminal
 
     cfg = EvalConfig(checkpoint=_checkpoint(args.checkpoint), subjects=tuple(args.subjects), starts=args.starts,
-                     steps=args.steps, samplers=tuple(args.sampler), n=args.n, bound=_bound(args), seed=args.seed)
+                     steps=args.steps, samplers=tuple(args.sampler), n=args.n, bound=_bound(args), seed=args.seed,
+                     margin=_margin(args))
     result = run_in_terminal(job(cfg), desc="guide-eval", unit="start")
     if result is None:
         return 130

@@ -38,6 +38,7 @@ from scipy import stats
 from usdemo.errors import ConfigError
 from usdemo.guide.decision import Guide
 from usdemo.guide.geometry import Bound, ProbeState
+from usdemo.guide.margin import MarginRule
 from usdemo.guide.phantom_env import EXECUTION_NOISE, START_DISTRIBUTION, START_KINDS, PhantomEnv
 from usdemo.guide.samplers import SAMPLERS, CemSampler, make_sampler
 from usdemo.guide.scoring import FunctionScorer, ModelScorer, check_model_for_guidance
@@ -72,6 +73,10 @@ class EvalConfig:
     reach_n: int = 4000
     demo_seconds: float = 120.0
     more_checkpoints: tuple[str, ...] = ()  # other models trained on the same subjects, evaluated on the same starts
+    margin: MarginRule | None = None  # the accept rule's margin for the model's methods (None: its defaults, seeded by seed)
+
+    def margin_rule(self) -> MarginRule:
+        return self.margin if self.margin is not None else MarginRule(seed=self.seed)
 
 
 @dataclasses.dataclass
@@ -110,10 +115,10 @@ def _methods(cfg: EvalConfig, models: list[tuple[str, object, dict]], feasible) 
         for (name, n), label in zip(specs, labels):
             if name == "random":
                 continue
-            methods.append(_Method(prefix + label, name, n, "model",
-                                   Guide(scorer, make_sampler(name, feasible, cfg.seed), cfg.bound, n, cfg.seed), name_m))
+            methods.append(_Method(prefix + label, name, n, "model", Guide(
+                scorer, make_sampler(name, feasible, cfg.seed), cfg.bound, n, cfg.seed, cfg.margin_rule()), name_m))
         methods.append(_Method(prefix + "random-accept", "uniform", 1, "model",
-                               Guide(scorer, make_sampler("uniform"), cfg.bound, 1, cfg.seed), name_m))
+                               Guide(scorer, make_sampler("uniform"), cfg.bound, 1, cfg.seed, cfg.margin_rule()), name_m))
     for (name, n), label in zip(specs, labels):
         if name == "random":
             continue
@@ -320,6 +325,7 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
         "sensitivity": {m[0]: m[2].get("sensitivity") for m in models},  # usdemo.model.sensitivity, None if unrecorded
         "backbone": models[0][2]["architecture"]["backbone"], "subjects": [envs[k].pseudonym for k in cfg.subjects],
         "starts": cfg.starts, "steps": cfg.steps, "seed": cfg.seed, "bound": cfg.bound.to_dict(),
+        "margin": dataclasses.asdict(cfg.margin_rule()),
         "threshold": PhantomEnv.THRESHOLD, "start_distribution": START_DISTRIBUTION, "execution_noise": EXECUTION_NOISE,
         "reachability": (f"the best q* within {cfg.steps} x the bound of the start, at its slide, without execution "
                          f"noise (a cross-entropy search on q*, {cfg.reach_n} evaluations, refined), >= "
