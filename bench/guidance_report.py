@@ -287,7 +287,9 @@ usdemo guide-sets RUN [DATA ...]
   moves. `"why"` says which test decided, `"margin"` holds the figures (`gain_mean`,
   `gain_low` the quantile, `gain_std`, `p_gain` the fraction of passes with a gain,
   `passes`, `confidence`, `min_gain`, `move`; null without dropout) and `"q_best"` the best
-  candidate's Q whether proposed or not. Closed-loop results measured before the margin
+  candidate's Q whether proposed or not. `guide-eval` takes the same three options for the
+  model's methods and `random-accept`, and records them in its result (`"margin"`).
+  Closed-loop results measured before the margin
   (the results name the commit that measured them) used the plain rule for the models too.
 - **The proposal in words** (`"advice"`: the same text in the command's output, the JSON,
   the Guide view and the OpenIGTLink STRING), e.g. `tilt 6.2 deg toward +x (pitch +6.1,
