@@ -54,7 +54,7 @@ class Turn:
     toward: str  # the side the beam tips toward ("" for no tilt)
     pitch_deg: float  # the swing about the probe's y (beam toward +x when positive)
     roll_deg: float  # the swing about the probe's x (beam toward -y when positive)
-    twist_deg: float  # about the beam, in (-180, 180]; positive clockwise seen from the handle
+    twist_deg: float  # about the beam, in [-180, 180]; positive clockwise seen from the handle
     total_deg: float  # the geodesic angle of the whole move
 
     def text(self) -> str:
@@ -76,10 +76,8 @@ def turn_of(move: Rotation) -> Turn:
     sv = swing.as_rotvec()
     tilt = math.degrees(float(np.linalg.norm(sv)))
     tq = twist.as_quat(scalar_first=True)
+    tq = tq if tq[0] >= 0 else -tq  # w >= 0: the half angle in [-90, 90] deg, the twist in [-180, 180]
     twist_deg = math.degrees(2.0 * math.atan2(float(np.dot(tq[1:], BEAM_AXIS)), float(tq[0])))
-    twist_deg = (twist_deg + 180.0) % 360.0 - 180.0 or 0.0
-    if twist_deg == -180.0:
-        twist_deg = 180.0
     toward = ""
     if tilt >= SHOWN_DEG:
         beam = swing.apply(BEAM_AXIS)
