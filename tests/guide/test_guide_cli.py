@@ -39,7 +39,7 @@ def test_guide_takes_the_margins_parameters(tiny_run, tmp_path, capsys):
     assert rc == 0
     m = json.loads(out.read_text())["decisions"][0]["margin"]
     assert (m["passes"], m["confidence"], m["min_gain"]) == (8, 0.75, 0.0)
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit, match="2"):  # argparse's usage error
         main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--margin-confidence", "1"])
     assert "--margin-confidence: must be in [0.5, 1.0), got 1" in capsys.readouterr().err
 
