@@ -279,9 +279,10 @@ usdemo guide-sets RUN [DATA ...]
   beside the model's spread. The minimum is needed too: the paired gain's spread shrinks
   with the gain itself, so a model whose Q barely depends on pose and force is *sure* of its
   tiny gains (1e-4 of Q, say), and only the minimum stops it; 0.01 of p(good) is far below
-  any gain worth moving the probe for. 32 passes are 64 rows of the head, well under a
-  millisecond beside the embedding, and put the 10 % quantile between the 3rd and 4th
-  smallest gain. The masks are seeded by `--seed` at every decision, so a decision's margin
+  any gain worth moving the probe for. 32 passes are 64 rows of the branch and head, about
+  1.5 ms on one CPU thread beside some 20 ms for a whole decision with N = 1000 (small
+  backbone, 32 px, on the shared 2-core machine), and put the 10 % quantile between the 3rd
+  and 4th smallest gain. The masks are seeded by `--seed` at every decision, so a decision's margin
   depends on its own image and state only. A scorer without dropout (the oracle's q*, a
   model trained without dropout) moves when the best Q beats the current Q; `random` always
   moves. `"why"` says which test decided, `"margin"` holds the figures (`gain_mean`,
