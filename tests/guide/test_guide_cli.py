@@ -91,7 +91,11 @@ def test_live_guidance_on_the_simulated_rig_sends_each_proposal(tiny_run):
         finally:
             client.stop()
     assert len(run.decisions) == 2 and run.sent == 2
-    assert all(d.proposed.wrench[2] >= 1.0 for d in run.decisions)
+    for d in run.decisions:  # a move presses with at least fz_min; a stay holds the probe as it is, lifted or not
+        if d.accepted:
+            assert d.proposed.wrench[2] >= 1.0
+        else:
+            assert d.proposed == d.current and d.advice == "stay: no better pose within reach"
 
 
 def _wait(condition, pause, timeout_s=10.0):
