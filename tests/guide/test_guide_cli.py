@@ -25,6 +25,23 @@ def test_guide_on_a_recording_writes_the_documented_json(tiny_run, tmp_path, cap
     for d in doc["decisions"]:
         assert set(d["current"]) == set(d["proposed"]) == {"quat_wxyz", "wrench", "q"}
         assert d["sampler"] == "paper" and d["evaluations"] <= 51
+        m = d["margin"]  # a model with dropout: the accept rule's margin, as the CLI line says it
+        assert m["passes"] == 32 and m["move"] == d["accepted"] and f"over {m['passes']} dropout passes" in d["why"]
+        assert set(d["turn"]) == {"tilt_deg", "toward", "pitch_deg", "roll_deg", "twist_deg", "total_deg"}
+        assert d["advice"] in printed and d["why"] in printed
+        assert (d["advice"] == "stay: no better pose within reach") == (not d["accepted"])
+
+
+def test_guide_takes_the_margins_parameters(tiny_run, tmp_path, capsys):
+    out = tmp_path / "g.json"
+    rc = main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--frames", "0", "--n", "30",
+               "--margin-passes", "8", "--margin-confidence", "0.75", "--min-gain", "0", "--json", str(out)])
+    assert rc == 0
+    m = json.loads(out.read_text())["decisions"][0]["margin"]
+    assert (m["passes"], m["confidence"], m["min_gain"]) == (8, 0.75, 0.0)
+    with pytest.raises(SystemExit, match="2"):  # argparse's usage error
+        main(["guide", str(tiny_run / "best.pt"), str(_recording(tiny_run)), "--margin-confidence", "1"])
+    assert "--margin-confidence: must be in [0.5, 1.0), got 1" in capsys.readouterr().err
 
 
 def test_guide_needs_a_recording_or_live(tiny_run, capsys):
@@ -74,7 +91,11 @@ def test_live_guidance_on_the_simulated_rig_sends_each_proposal(tiny_run):
         finally:
             client.stop()
     assert len(run.decisions) == 2 and run.sent == 2
-    assert all(d.proposed.wrench[2] >= 1.0 for d in run.decisions)
+    for d in run.decisions:  # a move presses with at least fz_min; a stay holds the probe as it is, lifted or not
+        if d.accepted:
+            assert d.proposed.wrench[2] >= 1.0
+        else:
+            assert d.proposed == d.current and d.advice == "stay: no better pose within reach"
 
 
 def _wait(condition, pause, timeout_s=10.0):
