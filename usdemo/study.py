@@ -159,3 +159,55 @@ def remember_study(root: Path) -> None:
         os.replace(tmp, path)
     except OSError:
         pass  # a read-only home must not stop anybody from working
+
+
+# -- what changed in a study folder ------------------------------------------------------------
+CHANGE_KINDS = ("recordings", "labels", "merges", "runs", "study")
+
+
+def _stats(paths) -> tuple:
+    out = []
+    for path in paths:
+        try:
+            st = path.stat()
+        except OSError:  # removed between the listing and the stat
+            continue
+        out.append((path.as_posix(), st.st_size, st.st_mtime_ns))
+    return tuple(sorted(out))
+
+
+def _files(folder: Path, depth: int) -> list[Path]:
+    """The files under ``folder`` at most ``depth`` levels down (a run's epochs or an ablation's folds)."""
+    found, level = [], [folder]
+    for _ in range(depth + 1):
+        below = []
+        for d in level:
+            try:
+                with os.scandir(d) as it:
+                    for entry in it:
+                        if entry.is_dir(follow_symlinks=False):
+                            below.append(Path(entry.path))
+                        elif entry.is_file():
+                            found.append(Path(entry.path))
+            except OSError:
+                continue
+        level = below
+    return found
+
+
+def folder_state(study: Study) -> dict[str, tuple]:
+    """Per kind of change (CHANGE_KINDS), the names, sizes and times of the files that make it: two
+    states differ in a kind exactly when something of that kind was written. Cheap (stat calls only);
+    called off the GUI thread by the window's study watcher, for this window's writes and other processes'."""
+    labels = _files(study.labels_dir, 2)
+    return {
+        "recordings": _stats(study.recordings_dir.glob("*.h5")),
+        "labels": _stats(p for p in labels if p.suffix == ".jsonl"),
+        "merges": _stats(p for p in labels if p.name.startswith("merged.")),
+        "runs": _stats(p for p in _files(study.runs_dir, 4) if p.suffix in (".json", ".csv", ".pt", ".png")),
+        "study": _stats([study.root / STUDY_FILE]),
+    }
+
+
+def changed_kinds(before: dict[str, tuple], after: dict[str, tuple]) -> frozenset[str]:
+    return frozenset(k for k in CHANGE_KINDS if before.get(k) != after.get(k))

@@ -14,6 +14,7 @@ from usdemo.errors import UsdemoError
 from usdemo.gui.acquire.tab import AcquireTab
 from usdemo.gui.annotate.tab import AnnotateTab
 from usdemo.gui.model.tab import ModelTab
+from usdemo.gui.study_hub import StudyChange, StudyHub
 from usdemo.study import Study, recent_studies
 
 log = logging.getLogger(__name__)
@@ -29,8 +30,10 @@ class Tab(Protocol):
     def set_study(self, study: Study) -> None:
         """Show another study (raises UsdemoError when the tab cannot let go of this one)."""
 
-    def recording_added(self, path: str) -> None:
-        """A recording was just saved into the study."""
+    def study_changed(self, change: StudyChange) -> None:
+        """Something in the study folder changed (recordings, labels, merges, runs; this window or another
+        process wrote it): re-read what the tab shows. A tab that writes into the study says so on an
+        optional ``study_written(kind, path)`` signal, and every tab hears it at once."""
 
     def shutdown(self) -> bool:
         """The window closes: release what the tab holds (True when all was released cleanly).
@@ -53,7 +56,14 @@ class MainWindow(QMainWindow):
         for tab, title in zip(self.all_tabs(), ("Acquire", "Annotate", "Model")):
             tab.message.connect(self.show_message)
             self.tabs.addTab(tab, title)
-        self.acquire.recording_saved.connect(self._recording_saved)
+        # One source of change for the study: every tab listens, none calls another to tell it news.
+        self.hub = StudyHub(study, parent=self)
+        for tab in self.all_tabs():
+            self.hub.changed.connect(lambda change, tab=tab: self._tell(tab, change))
+            written = getattr(tab, "study_written", None)
+            if written is not None:
+                written.connect(self.hub.announce)
+        self.acquire.recording_saved.connect(lambda path: self.hub.announce("recordings", path))
         self.tabs.currentChanged.connect(self._tab_changed)
         self._build_menus()
         self._set_title()
@@ -109,6 +119,7 @@ class MainWindow(QMainWindow):
         if not self.annotate.shutdown():
             return
         self.study = study
+        self.hub.set_study(study)
         for tab in self.all_tabs():
             tab.set_study(study)
         self._set_title()
@@ -121,12 +132,11 @@ class MainWindow(QMainWindow):
     def all_tabs(self) -> tuple[Tab, ...]:
         return (self.acquire, self.annotate, self.model)
 
-    def _recording_saved(self, path: str) -> None:
-        for tab in self.all_tabs():
-            try:
-                tab.recording_added(path)  # the new recording is ready to label
-            except Exception:
-                log.exception("a tab could not take the new recording")
+    def _tell(self, tab: Tab, change: StudyChange) -> None:
+        try:
+            tab.study_changed(change)
+        except Exception:
+            log.exception("%s could not take the study's change", type(tab).__name__)
 
     def _set_title(self) -> None:
         self.setWindowTitle(f"usdemo — {self.study.name}  ({self.study.root})")
@@ -156,6 +166,7 @@ class MainWindow(QMainWindow):
                 event.ignore()
                 return
         # The window really closes now: release everything, the recording's file last but surely.
+        self.hub.close()
         for tab in (self.annotate, self.model, self.acquire):
             try:
                 if not tab.shutdown():

@@ -355,8 +355,8 @@ class AcquireTab(QWidget):
             raise UsdemoError("stop the recording before opening another study")
         self.session.study = study
 
-    def recording_added(self, path: str) -> None:
-        """This tab made the recording: the session already shows it."""
+    def study_changed(self, change) -> None:
+        """The study's folder changed: the Acquire tab shows devices, not the study's contents."""
 
     def may_close(self) -> bool:
         """Asked before the window closes: a running recording is stopped only if the user says so."""

@@ -48,6 +48,7 @@ class AnnotateTab(PeopleMixin, QWidget):
 
     frame_shown = Signal(int)  # a frame was put on screen
     message = Signal(str, str)  # (level, text): a one-line message for the window's status bar
+    study_written = Signal(str, str)  # (kind, path): this tab wrote into the study (the window's StudyHub)
 
     def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "h5py-process"):
         super().__init__(parent)
@@ -101,6 +102,17 @@ class AnnotateTab(PeopleMixin, QWidget):
         self.name_edit.clear()
         self._wanted = 0
         self._start(None)
+
+    def study_changed(self, change) -> None:
+        """The study folder changed (usdemo.gui.study_hub): new recordings are listed (the newest opened
+        when none is), others' labels reach review mode now rather than at its next poll."""
+        if "recordings" in change:
+            if change.added:
+                self.recording_added(str(change.added[-1]))
+            else:
+                self.refresh_recordings()
+        if change.any("labels", "merges"):
+            self._poll_review()
 
     def recording_added(self, path: str) -> None:
         """A recording was just saved into the study: offer it for labelling at once (and
@@ -518,6 +530,7 @@ class AnnotateTab(PeopleMixin, QWidget):
             self.say(str(exc), error=True)
             return False
         self.say(said)
+        self.study_written.emit("merges", str(self.recording_path))
         return True
 
     # -- Qt ------------------------------------------------------------------------------

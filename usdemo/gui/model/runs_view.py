@@ -99,6 +99,10 @@ class RunsView(QWidget):
         self.refresh()
 
     def refresh(self) -> None:
+        """Re-read the runs and the recordings; the run open and the two compared stay chosen."""
+        chosen = self.selected()
+        keep = chosen.name if chosen is not None else None
+        pair = [box.currentText() for box in (self.compare_a, self.compare_b)]
         self.runs = core.list_runs(self.study.runs_dir)
         rows = []
         for r in self.runs:
@@ -110,11 +114,11 @@ class RunsView(QWidget):
         fill_table(self.table, COLUMNS, rows)
         self.table.blockSignals(False)
         names = [r.name for r in self.runs]
-        for box, default in ((self.compare_a, 1), (self.compare_b, 0)):
+        for box, default, name in ((self.compare_a, 1, pair[0]), (self.compare_b, 0, pair[1])):
             box.blockSignals(True)
             box.clear()
             box.addItems(names)
-            box.setCurrentIndex(min(default, len(names) - 1))
+            box.setCurrentIndex(names.index(name) if name in names else min(default, len(names) - 1))
             box.blockSignals(False)
         self._compare()
         self.recordings.clear()
@@ -126,7 +130,7 @@ class RunsView(QWidget):
                 item.setCheckState(Qt.Unchecked)
                 self.recordings.addItem(item)
         if self.runs:
-            self.table.selectRow(0)
+            self.table.selectRow(names.index(keep) if keep in names else 0)
 
     def selected(self) -> core.RunSummary | None:
         rows = self.table.selectionModel().selectedRows()

@@ -20,6 +20,7 @@ VIEWS = ("train", "runs", "ablation", "guide")
 
 class ModelTab(QWidget):
     message = Signal(str, str)  # (level, text) for the window's status bar
+    study_written = Signal(str, str)  # (kind, path): a run or an evaluation was written (the window's StudyHub)
 
     def __init__(self, study: Study, rig_session=None, parent=None):
         super().__init__(parent)
@@ -33,10 +34,11 @@ class ModelTab(QWidget):
                             (self.guide, "Guide")):
             view.message.connect(self.message)
             self.views.addTab(view, title)
-        # A finished training changes the runs: the other views re-read them when next shown, not on the
-        # GUI thread at the moment training ends.
+        # The study's changes (usdemo.gui.study_hub) reach every view: the shown one re-reads at once, the
+        # others when next shown. A finished training or evaluation is announced to the whole window.
         self._stale: set[str] = set()
-        self.train.run_finished.connect(lambda _: self._stale.update({"runs", "guide"}))
+        self.train.run_finished.connect(lambda path: self._wrote("runs", path))
+        self.runs.evaluated.connect(lambda _: self._wrote("runs", ""))
         self.views.currentChanged.connect(self._view_changed)
         self._guide_opened = False
         layout = QVBoxLayout(self)
@@ -46,15 +48,35 @@ class ModelTab(QWidget):
     def show_view(self, name: str) -> None:
         self.views.setCurrentIndex(VIEWS.index(name))
 
+    def _wrote(self, kind: str, path: str) -> None:
+        self._stale.update({"runs", "guide"})  # a tab without a window (tests, scripts) stays right too
+        self.study_written.emit(kind, path)
+
+    def study_changed(self, change) -> None:
+        """The study folder changed (recordings, labels, merges, runs; this window or another process)."""
+        if change.any("recordings", "merges") or ("runs" in change and self.train.worker is None):
+            self.train.refresh_later()  # off the GUI thread; during a training its own epochs are no news
+        if change.any("recordings", "merges", "runs"):
+            self._stale.update({"runs", "guide"})
+        if "runs" in change:
+            self._stale.add("ablation")
+        if "recordings" in change:
+            self.guide.set_study(self.study)  # a new recording can be guided on at once
+            self._stale.discard("guide")
+        self._view_changed(self.views.currentIndex())
+
     def _view_changed(self, index: int) -> None:
         # The guide loads a model: only when it is first looked at, never at start-up.
         name = VIEWS[index]
+        if name == "ablation" and "ablation" in self._stale and self.ablation.worker is None:
+            self._stale.discard("ablation")
+            self.ablation.refresh()
         if name == "guide" and "guide" in self._stale:
             self._stale.discard("guide")
             self.guide.set_study(self.study)
         if name == "guide" and not self._guide_opened and self.guide.runs:
             self._guide_opened = self.guide.load()
-        elif name == "runs" and "runs" in self._stale:
+        elif name == "runs" and "runs" in self._stale and self.runs.worker is None:
             self._stale.discard("runs")
             self.runs.refresh()
 
@@ -71,10 +93,6 @@ class ModelTab(QWidget):
         self._guide_opened = False
         for view in (self.train, self.runs, self.ablation, self.guide):
             view.set_study(study)
-
-    def recording_added(self, path: str) -> None:
-        self.train.refresh()
-        self.guide.set_study(self.study)
 
     def may_close(self) -> bool:
         """Asked before the window closes: a running training or ablation is stopped only if the user says so."""

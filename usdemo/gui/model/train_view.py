@@ -36,7 +36,9 @@ class TrainView(QWidget):
         self.clock: core.TrainingClock | None = None
         self.statuses: list[core.RecordingStatus] = []
         self.current_out: Path | None = None
-        self.resumable: Path | None = None
+        self.resumable: Path | None = None  # a stopped run's folder (it holds last.pt)
+        self._reader: JobWorker | None = None  # re-reads the study when its folder changed
+        self._read_again = False
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["recording", "frames", "labels"])
         self.tree.setColumnWidth(0, 135)
@@ -96,7 +98,29 @@ class TrainView(QWidget):
         self.refresh()
 
     def refresh(self) -> None:
-        self.statuses = core.recording_statuses(self.study)
+        """Re-read the study now (at the start, and in tests); a change seen later: :meth:`refresh_later`."""
+        self._show_study(*_read_study(self.study))
+
+    def refresh_later(self) -> None:
+        """Re-read the study off the GUI thread (the study's folder changed) and show it when read."""
+        if self._reader is not None:
+            self._read_again = True
+            return
+        study, self._read_again = self.study, False
+        self._reader = JobWorker(lambda stop: _reading(study), "study reading", self)
+        self._reader.finished.connect(lambda read, study=study: self._read(study, read))
+        self._reader.failed.connect(lambda text: self._read(study, None))
+        self._reader.start()
+
+    def _read(self, study, read) -> None:
+        self._reader = None
+        if read is not None and study is self.study:
+            self._show_study(*read)
+        if self._read_again:
+            self.refresh_later()
+
+    def _show_study(self, statuses, latest, resumable) -> None:
+        self.statuses = statuses
         self.tree.clear()
         grey = QBrush(QColor("#999"))
         for subject, items in core.by_subject(self.statuses).items():
@@ -124,7 +148,11 @@ class TrainView(QWidget):
             note = f"Training uses {len(used)} recording(s) of {len(subjects)} subject(s)"
             self.data_note.setText(note + (f"; {left_out} without labels left out (greyed)." if left_out else "."))
         if self.worker is None:
-            latest = core.latest_run(self.study.runs_dir)
+            # What Resume continues comes from the runs folder (last.pt of a run that did not finish),
+            # so it survives closing the window.
+            self.resumable = resumable
+            self.resume_button.setToolTip(f"Continue {resumable.name} exactly where it stopped (its last.pt)"
+                                          if resumable else "No stopped run to continue in this study")
             if latest is not None:
                 self.curves.set_history(latest.history, latest.name)
                 self.curves_title.setText(f"Curves of the latest run, <b>{latest.name}</b> ({latest.status()})")
@@ -232,4 +260,21 @@ class TrainView(QWidget):
         if self.worker is not None:
             self.worker.close()
             self.worker = None
+        if self._reader is not None:
+            self._reader.detach()
+            self._reader = None
         return True
+
+
+def _read_study(study):
+    """(recording statuses, the latest run, the newest stopped run's folder or None): what the view shows."""
+    runs = core.list_runs(study.runs_dir)
+    latest = next((r for r in runs if r.checkpoint is not None and r.config.get("variant") != "image"), None)
+    stopped = next((r.path for r in runs if "/" not in r.name and not r.finished and (r.path / "last.pt").is_file()),
+                   None)  # k-fold runs keep a last.pt per fold: they are started afresh, not resumed
+    return core.recording_statuses(study), latest, stopped
+
+
+def _reading(study):
+    return _read_study(study)
+    yield  # a job (usdemo.jobs) with no progress to report
