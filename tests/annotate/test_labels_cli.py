@@ -140,6 +140,8 @@ def test_adjudicator_and_errors(labelled, usdemo_main, tmp_path):
     assert info["counts"]["by_source"]["adjudicated"] == undecided.size and info["counts"]["undecided"] == 0
     assert [d["name"] for d in info["adjudicators"]] == ["chief"]
     assert np.all(load_merged_labels(labelled)[undecided] == 1)
+    rc, out, _ = usdemo_main("labels", "merge", labelled)  # the summary names who decided
+    assert f"{undecided.size} frames decided by chief" in out
 
     rc, _, err = usdemo_main("labels", "simulate", labelled)
     assert rc == 2 and "already labelled it" in err

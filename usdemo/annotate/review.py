@@ -46,12 +46,21 @@ class Disagreement:
     reason: str  # the vote's source: majority, tie, too-few-votes
     merged: int  # the merged label now: 1, 0 or -1 undecided
     decided: bool  # an adjudicator decided it
+    deciders: tuple[str, ...] = ()  # who decided these frames (two who disagree: both)
+
+    @property
+    def outcome(self) -> str:
+        """What became of the run, naming who decided it: "decided 1 by chief", "open", "vote 0"."""
+        if self.decided:
+            who = f" by {' and '.join(self.deciders)}" if self.deciders else ""
+            return (f"decided {self.merged}{who}" if self.merged != UNDECIDED
+                    else f"adjudicators disagree ({', '.join(self.deciders)})")
+        return "open" if self.merged == UNDECIDED else f"vote {self.merged}"
 
     def text(self, names: list[str]) -> str:
         frames = f"frame {self.start}" if self.stop - self.start == 1 else f"frames {self.start}–{self.stop - 1} ({self.stop - self.start})"
         said = " · ".join(f"{name} {SAID[v]}" for name, v in zip(names, self.votes))
-        outcome = f"decided {self.merged}" if self.decided else ("open" if self.merged == UNDECIDED else f"vote {self.merged}")
-        return f"{frames}   {self.reason}   {said}   → {outcome}"
+        return f"{frames}   {self.reason}   {said}   → {self.outcome}"
 
 
 class ReviewData:
@@ -153,6 +162,17 @@ class ReviewData:
             return np.zeros(self.ref.n_frames, dtype=bool)
         return np.isin(self.result.source, ("adjudicated", "adjudicators-disagree"))
 
+    def deciders(self, frame: int) -> tuple[str, ...]:
+        """Who decided ``frame`` (the other adjudicators, then the reviewer), () when nobody did."""
+        names, others = self._others
+        said = list(others[frame]) + [self._decisions[frame]]
+        return tuple(n for n, v in zip(names + [self.adjudicator], said) if v != ABSENT)
+
+    def _decider_bits(self) -> np.ndarray:
+        names, others = self._others
+        matrix = np.concatenate([others, self._decisions[:, None]], axis=1) != ABSENT
+        return (matrix.astype(np.int64) << np.arange(matrix.shape[1], dtype=np.int64)).sum(axis=1)
+
     def _runs(self) -> list[Disagreement]:
         mask = self.to_adjudicate
         if not mask.any():
@@ -161,6 +181,7 @@ class ReviewData:
         key = (rows * (3 ** np.arange(rows.shape[1]))).sum(axis=1) if rows.shape[1] else np.zeros(rows.shape[0], np.int64)
         decided = self.decided()
         key = key * 8 + (self.result.labels.astype(np.int64) + 1) * 2 + decided
+        key = key * (1 << (len(self._others[0]) + 1)) + self._decider_bits()  # one run: the same people decided it
         key = np.where(mask, key, -1)
         out = []
         for start, stop in find_runs(key):
@@ -169,6 +190,7 @@ class ReviewData:
             out.append(Disagreement(
                 start, stop, tuple(int(v) for v in self.matrix[start]), str(self.vote.source[start]),
                 int(self.result.labels[start]), bool(decided[start]),
+                self.deciders(start) if decided[start] else (),
             ))  # fmt: skip
         return out
 

@@ -85,7 +85,9 @@ def run_merge(args) -> int:
         c = entry["counts"]
         reasons = ", ".join(f"{n} {k}" for k, n in sorted(c["by_source"].items()))
         print(f"{entry['recording']}: {c['good']} good, {c['bad']} unacceptable, {c['undecided']} undecided of {c['frames']} frames ({reasons})")
-        print(f"  merged by {entry['method']} of {', '.join(d['name'] for d in entry['annotators'])} -> {entry['merged_csv']}" + (f" and {entry['csv_out']}" if entry["csv_out"] else ""))
+        decided = c["by_source"].get("adjudicated", 0) + c["by_source"].get("adjudicators-disagree", 0)
+        by = f"; {decided} frames decided by {', '.join(d['name'] for d in entry['adjudicators'])}" if decided and entry.get("adjudicators") else ""
+        print(f"  merged by {entry['method']} of {', '.join(d['name'] for d in entry['annotators'])}{by} -> {entry['merged_csv']}" + (f" and {entry['csv_out']}" if entry["csv_out"] else ""))
     ds = summary[0]["dawid_skene"]
     if ds:
         print(f"Dawid-Skene ({ds['iterations']} iterations, prior good {ds['prior_good']:.3f}):")

@@ -60,7 +60,7 @@ class DisagreementModel(QAbstractTableModel):
                 return PLAIN_SOURCE.get(item.reason, item.reason)
             if votes:
                 return SAID[item.votes[col - 2]]
-            return f"decided {item.merged}" if item.decided else ("open" if item.merged == UNDECIDED else f"vote: {item.merged}")
+            return item.outcome if item.decided else ("open" if item.merged == UNDECIDED else f"vote: {item.merged}")
         if role == Qt.ItemDataRole.BackgroundRole and (votes or col == 2 + len(self.names)):
             value = item.votes[col - 2] if votes else item.merged
             colour = np.array(COLOURS[value] if value != UNDECIDED or votes else UNDECIDED_COLOUR)

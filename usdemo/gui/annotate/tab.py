@@ -379,7 +379,12 @@ class AnnotateTab(PeopleMixin, QWidget):
             said = " · ".join(f"{name} {'–' if v < 0 else v}" for name, v in zip(self.review.names, self.review.matrix[frame]))
             merged = int(self.review.merged_labels[frame])
             source = str(self.review.result.source[frame])
-            detail = f"votes: {said}   merged: {'undecided' if merged < 0 else merged} ({PLAIN_SOURCE.get(source, source)})"
+            why = PLAIN_SOURCE.get(source, source)
+            if source in ("adjudicated", "adjudicators-disagree"):  # name who decided, as everywhere a decision shows
+                deciders = self.review.deciders(frame)
+                why = (f"decided by {' and '.join(deciders)}" if source == "adjudicated"
+                       else f"adjudicators disagree: {', '.join(deciders)}")
+            detail = f"votes: {said}   merged: {'undecided' if merged < 0 else merged} ({why})"
         self.detail.setText(detail)
 
     def _selection_changed(self, selection) -> None:
