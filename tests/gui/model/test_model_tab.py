@@ -234,3 +234,38 @@ def test_quitting_during_a_training_asks_first(qtbot, study, monkeypatch):
     monkeypatch.setattr(QMessageBox, "question", answer(QMessageBox.Yes))
     assert window.close()
     assert window.model.train.worker is None
+
+
+def test_the_ablation_checks_before_making_anything_and_one_training_runs_at_a_time(qtbot, study):
+    tab = _tab(qtbot, study)
+    _tiny(tab.train.form, epochs=1)
+    tab.show_view("ablation")
+    view = tab.ablation
+    view.runs.setValue(5)
+    tab.train.statuses = [s for s in tab.train.statuses if s.subject in ("SIM-01", "SIM-02")]  # two subjects
+    before = sorted(p.name for p in study.runs_dir.iterdir())
+    qtbot.mouseClick(view.launch, Qt.LeftButton)
+    assert view.worker is None, "the ablation started although it cannot split two subjects"
+    assert "at least 3 subjects" in view.status.text() and view.launch.isEnabled()
+    assert sorted(p.name for p in study.runs_dir.iterdir()) == before  # no empty runs/ablation-* folder
+    # One training at a time: while the Train view trains, the ablation says so and waits; and back.
+    tab.train.refresh()
+    _tiny(tab.train.form, epochs=50)
+    qtbot.mouseClick(tab.train.train_button, Qt.LeftButton)
+    assert tab.train.worker is not None
+    assert not view.launch.isEnabled() and "a training is running" in view.status.text()
+    view.start()
+    assert view.worker is None and "a training is running" in view.status.text()
+    tab.train.stop()
+    qtbot.waitUntil(lambda: tab.train.worker is None, timeout=TIMEOUT_MS)
+    assert view.launch.isEnabled() and "a training is running" not in view.status.text()
+    _tiny(tab.train.form, epochs=1)
+    view.runs.setValue(3)
+    qtbot.mouseClick(view.launch, Qt.LeftButton)
+    assert view.worker is not None
+    assert not tab.train.train_button.isEnabled() and "an ablation is running" in tab.train.status.text()
+    tab.train.train()
+    assert tab.train.worker is None and "an ablation is running" in tab.train.error.text()
+    view.worker.stop()
+    qtbot.waitUntil(lambda: view.worker is None, timeout=TIMEOUT_MS)
+    assert tab.train.train_button.isEnabled()

@@ -21,18 +21,21 @@ from usdemo.errors import UsdemoError
 from usdemo.gui.model.run_detail import fill_table
 from usdemo.gui.worker import JobWorker
 from usdemo.model import runs as core
-from usdemo.model.ablation import METRICS, MODEL_TITLES, ablate
+from usdemo.model.ablation import METRICS, MODEL_TITLES, ablate, make_folds
 from usdemo.model.network import VARIANTS
 
 
 class AblationView(QWidget):
     message = Signal(str, str)
+    running_changed = Signal(bool)  # an ablation started (True) or ended: one training at a time
 
     def __init__(self, study, train_view, parent=None):
         super().__init__(parent)
         self.study, self.train_view = study, train_view
         self.worker: JobWorker | None = None
         self.ablations: list[core.AblationSummary] = []
+        self.blocked = ""  # why Launch waits (a training runs in the Train view), "" when it may start
+        self.out = None
         self.runs = QSpinBox()
         self.runs.setRange(2, 50)
         self.runs.setValue(5)
@@ -103,9 +106,26 @@ class AblationView(QWidget):
         else:
             self.chart.setText("The chart is drawn when every run has finished")
 
+    def set_blocked(self, why: str) -> None:
+        """``why`` Launch must wait (another training runs), or "" when it may start again."""
+        self.blocked = why
+        if self.worker is None:
+            self.launch.setEnabled(not why)
+            self.launch.setToolTip(why or "Uses the backbone, size, epochs, lr and batch chosen in the Train view")
+            if why:
+                self.status.setText(why)
+            elif self.status.text().startswith("a training is running"):
+                self.status.setText("")
+
     def start(self) -> None:
+        # Everything is checked before anything is made: a refusal leaves no folder behind.
         try:
-            data = core.training_data(self.train_view.statuses, "subject")
+            if self.blocked:
+                raise UsdemoError(self.blocked)
+            statuses = self.train_view.statuses
+            data = core.training_data(statuses, "subject")
+            subjects = [s.subject for s in statuses if s.usable]
+            make_folds(subjects, "kfold", self.runs.value())  # at least 3 subjects (train, validation, test)
             out = core.new_run_dir(self.study.runs_dir, "ablation")
             base = self.train_view.form.config(data, str(out)).replace(variant="net4")
             base.validated()
@@ -113,7 +133,8 @@ class AblationView(QWidget):
             self.status.setText(str(exc))
             self.message.emit("error", str(exc))
             return
-        folds = min(self.runs.value(), len({s.subject for s in self.train_view.statuses if s.usable}))
+        self.out = out
+        folds = min(self.runs.value(), len(set(subjects)))
         per_run = len(VARIANTS) + (2 if base.warm_epochs else 0)  # the warm start, then image-only goes on beside Net1-4
         self.total, self.done = folds * per_run, 0
         self.progress.setRange(0, self.total)
@@ -127,6 +148,7 @@ class AblationView(QWidget):
         self.launch.setEnabled(False)
         self.stop_button.setEnabled(True)
         self.status.setText(f"training {self.total} models into {out.name}…")
+        self.running_changed.emit(True)
 
     def _progress(self, record) -> None:
         if record.kind == "run":
@@ -141,22 +163,34 @@ class AblationView(QWidget):
 
     def _finished(self, result) -> None:
         self.worker = None
-        self.launch.setEnabled(True)
+        self.launch.setEnabled(not self.blocked)
         self.stop_button.setEnabled(False)
         self.status.setText("ablation stopped; finished runs are kept" if result.stopped else "ablation finished")
         self.refresh()
+        self.running_changed.emit(False)
 
     def _failed(self, text: str) -> None:
         self.worker = None
-        self.launch.setEnabled(True)
+        self.launch.setEnabled(not self.blocked)
         self.stop_button.setEnabled(False)
         self.status.setText(text)
         self.message.emit("error", text)
+        _remove_if_empty(self.out)
+        self.running_changed.emit(False)
 
     def shutdown(self) -> bool:
         if self.worker is not None:
             self.worker.close()
         return True
+
+
+def _remove_if_empty(folder) -> None:
+    """An ablation that failed before its first model leaves no empty folder among the runs."""
+    try:
+        if folder is not None and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+    except OSError:
+        pass
 
 
 def _pm(cell) -> str:

@@ -39,6 +39,12 @@ class ModelTab(QWidget):
         self._stale: set[str] = set()
         self.train.run_finished.connect(lambda path: self._wrote("runs", path))
         self.runs.evaluated.connect(lambda _: self._wrote("runs", ""))
+        # One training at a time: while one view trains, the other says so and waits.
+        self.train.running_changed.connect(lambda on: self.ablation.set_blocked(
+            "a training is running in the Train view: launch the ablation when it has finished or is stopped"
+            if on else ""))
+        self.ablation.running_changed.connect(lambda on: self.train.set_blocked(
+            "an ablation is running (Ablation view): train when it has finished or is stopped" if on else ""))
         self.views.currentChanged.connect(self._view_changed)
         self._guide_opened = False
         layout = QVBoxLayout(self)

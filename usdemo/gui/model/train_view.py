@@ -28,6 +28,7 @@ from usdemo.model import runs as core
 class TrainView(QWidget):
     message = Signal(str, str)
     run_finished = Signal(str)  # the run folder, when a training ends (finished or stopped)
+    running_changed = Signal(bool)  # a training started (True) or ended: one training at a time
 
     def __init__(self, study, parent=None):
         super().__init__(parent)
@@ -39,6 +40,8 @@ class TrainView(QWidget):
         self.resumable: Path | None = None  # a stopped run's folder (it holds last.pt)
         self._reader: JobWorker | None = None  # re-reads the study when its folder changed
         self._read_again = False
+        self.blocked = ""  # why Train and Resume wait (an ablation runs), "" when they may start
+        self._was_busy = False
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["recording", "frames", "labels"])
         self.tree.setColumnWidth(0, 135)
@@ -161,9 +164,20 @@ class TrainView(QWidget):
     # -- training -----------------------------------------------------------------------------
     def _buttons(self) -> None:
         busy = self.worker is not None
-        self.train_button.setEnabled(not busy)
+        self.train_button.setEnabled(not busy and not self.blocked)
         self.stop_button.setEnabled(busy)
-        self.resume_button.setEnabled(not busy and self.resumable is not None)
+        self.resume_button.setEnabled(not busy and not self.blocked and self.resumable is not None)
+        if busy != self._was_busy:
+            self._was_busy = busy
+            self.running_changed.emit(busy)
+
+    def set_blocked(self, why: str) -> None:
+        """``why`` Train and Resume must wait (another training runs), or "" when they may start again."""
+        self.blocked = why
+        if self.worker is None:
+            self.status.setText(why if why else ("" if self.status.text().startswith("an ablation is running")
+                                                 else self.status.text()))
+        self._buttons()
 
     def _fail(self, text: str) -> None:
         self.error.setText(text)
@@ -172,6 +186,9 @@ class TrainView(QWidget):
 
     def train(self) -> None:
         self.error.setText("")
+        if self.blocked:
+            self._fail(self.blocked)
+            return
         try:
             data = core.training_data(self.statuses, self.form.split_kind)
             label = self.form.variant.currentData() + ("-kfold" if self.form.split_kind == "kfold" else "")
@@ -190,6 +207,9 @@ class TrainView(QWidget):
         from usdemo.model.train import resume_config
 
         self.error.setText("")
+        if self.blocked:
+            self._fail(self.blocked)
+            return
         run = self.resumable
         try:
             cfg = resume_config(run / "last.pt", device=self.form.device.currentData())
