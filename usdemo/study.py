@@ -58,18 +58,48 @@ class Study:
             info = {"format": STUDY_FORMAT, "version": 1, "name": study.root.name,
                     "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
             tmp = meta.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-            os.replace(tmp, meta)
+            try:
+                tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+                os.replace(tmp, meta)
+            except OSError as exc:
+                from usdemo.errors import describe
+
+                raise ConfigError(f"{study.root}: cannot make a study here: {describe(exc)}") from None
         else:
             raise ConfigError(f"{study.root}: not a usdemo study (no {STUDY_FILE}); create one with `usdemo gui --study DIR`")
         for sub in (study.recordings_dir, study.labels_dir, study.runs_dir):
-            sub.mkdir(parents=True, exist_ok=True)
+            try:
+                sub.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:  # a read-only study still opens (to look at); the window says it is read-only
+                from usdemo.errors import READ_ONLY
+
+                if exc.errno not in READ_ONLY:
+                    raise
         remember_study(study.root)
         return study
 
     @property
     def name(self) -> str:
         return self.root.name
+
+    def read_only(self) -> str | None:
+        """Why nothing can be saved into this study (one line saying what to do), or None when it is writable.
+
+        Tried, not guessed from permission bits: a file is made and removed in each folder the study writes.
+        """
+        import tempfile
+
+        from usdemo.errors import READ_ONLY
+
+        for folder in (self.recordings_dir, self.labels_dir, self.runs_dir):
+            try:
+                with tempfile.TemporaryFile(dir=folder):
+                    pass
+            except OSError as exc:
+                if exc.errno in READ_ONLY:
+                    return (f"this study is read-only: nothing can be saved in {self.root} (recordings, labels, runs); "
+                            "open a study in a folder you can write to (Study > Open study…), or make this one writable")
+        return None
 
     @property
     def recordings_dir(self) -> Path:

@@ -238,10 +238,15 @@ class Journal:
         and frame count) and person; a torn last line is repaired (see the module doc).
         """
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if not path.exists():
-            cls._create(path, header)
-        fd = os.open(path, os.O_RDWR | os.O_APPEND | getattr(os, "O_BINARY", 0))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if not path.exists():
+                cls._create(path, header)
+            fd = os.open(path, os.O_RDWR | os.O_APPEND | getattr(os, "O_BINARY", 0))
+        except OSError as exc:  # a read-only study, a full disk: said in one line, and nothing was saved
+            from usdemo.errors import describe
+
+            raise LabelError(f"labels cannot be saved in {path.parent}: {describe(exc)}") from None
         lock = None
         try:
             try:

@@ -202,6 +202,9 @@ class AnnotationWorkspace:
             self.labels = None
             raise
         self.own = self._new_session(self.labels, cursor)
+        read_only = None if self.labels.writable else self.study.read_only()
+        if read_only is not None:  # never "every label is saved" where none can be
+            return f"{self.annotator} can look at {self.ref.path.name}, but labels cannot be saved: {read_only}"
         return f"{self.annotator} is labelling {self.ref.path.name}; every label is saved as you enter it"
 
     def editable_session(self) -> AnnotationSession | None:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import logging
 from typing import Protocol
 
-from PySide6.QtCore import SignalInstance
+import threading
+
+from PySide6.QtCore import Qt, Signal, SignalInstance
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import QFileDialog, QMainWindow, QMessageBox, QTabWidget
+from PySide6.QtWidgets import QFileDialog, QLabel, QMainWindow, QMessageBox, QTabWidget
 
 from usdemo.acquire.rig import RigConfig
 from usdemo.errors import UsdemoError
@@ -44,9 +46,17 @@ class Tab(Protocol):
 
 
 class MainWindow(QMainWindow):
+    _read_only_found = Signal(object, object)  # (study root, why it is read-only or None), from a thread
+
     def __init__(self, study: Study, rig_config: RigConfig | None = None, autostart: bool = True):
         super().__init__()
         self.study = study
+        self.read_only: str | None = None  # why nothing can be saved into the study shown, None when it can
+        self.read_only_label = QLabel()
+        self.read_only_label.setStyleSheet("color:#b00020; font-weight:bold;")
+        self.read_only_label.hide()
+        self.statusBar().addPermanentWidget(self.read_only_label)
+        self._read_only_found.connect(self._read_only_known, Qt.QueuedConnection)
         self.tabs = QTabWidget()
         self.tabs.setDocumentMode(True)
         self.setCentralWidget(self.tabs)
@@ -68,6 +78,7 @@ class MainWindow(QMainWindow):
         self._build_menus()
         self._set_title()
         self.resize(1280, 800)
+        self._check_writable()
 
     # -- menus and the study -------------------------------------------------------------------
     def _build_menus(self) -> None:
@@ -124,6 +135,25 @@ class MainWindow(QMainWindow):
             tab.set_study(study)
         self._set_title()
         self.show_message("info", f"study {study.root}")
+        self._check_writable()
+
+    def _check_writable(self) -> None:
+        """Warn at once when the study cannot be written (tried in a thread: a slow share must not stall)."""
+        study, emit = self.study, self._read_only_found.emit
+        self.read_only = None
+        self.read_only_label.hide()
+        threading.Thread(target=lambda: emit(study.root, study.read_only()), name="usdemo-writable",
+                         daemon=True).start()
+
+    def _read_only_known(self, root, why) -> None:
+        if root != self.study.root or why is None:
+            return
+        self.read_only = why
+        self.read_only_label.setText("read-only study: nothing can be saved")
+        self.read_only_label.setToolTip(why)
+        self.read_only_label.show()
+        self.show_message("warn", why)
+        QMessageBox.warning(self, "Read-only study", why)
 
     def _tab_changed(self, index: int) -> None:
         # The devices stream only while the Acquire tab is shown (or a recording is on).

@@ -172,7 +172,11 @@ class RecordingWriter:
         try:
             self._f = h5py.File(self._tmp, "x", libver=LIBVER)
         except OSError as exc:
-            raise RecordingError(f"{self.path}: cannot create the file ({exc}): check the folder is writable") from None
+            from usdemo.errors import describe_os_error
+
+            exc.filename = str(self.path)  # h5py names the hidden .part file: say the recording
+            said = describe_os_error(exc)  # a read-only folder, a full disk: one line, without h5py's internals
+            raise RecordingError(said or f"{self.path}: cannot create the file ({exc}): check the folder is writable") from None
         try:
             self._layout(operator, notes, extra_attrs, video_filter, utc_uncertainty)
             self._setup_chunk_writes(compress_threads)

@@ -23,7 +23,7 @@ from PySide6.QtWidgets import QFileDialog, QMessageBox, QWidget
 from usdemo.annotate import ABSENT, AnnotationSession
 from usdemo.annotate.review import PLAIN_SOURCE
 from usdemo.annotate.workspace import AnnotationWorkspace, check_recording
-from usdemo.errors import UsdemoError
+from usdemo.errors import UsdemoError, describe
 from usdemo.gui.annotate.keys import KeyHandler
 from usdemo.gui.annotate.layout import setup_ui
 from usdemo.gui.annotate.people import PeopleMixin
@@ -171,7 +171,7 @@ class AnnotateTab(PeopleMixin, QWidget):
     def say(self, text: str, error: bool = False) -> None:
         self.message_label.setStyleSheet("color: #b00020;" if error else "color: #1b5e20;")
         self.message_label.setText(text)
-        self.message.emit("info", text)
+        self.message.emit("error" if error else "info", text)
 
     # -- who and what: usdemo.gui.annotate.people ------------------------------------------
     def refresh_recordings(self) -> None:
@@ -531,8 +531,8 @@ class AnnotateTab(PeopleMixin, QWidget):
             return False
         try:
             said = self.workspace.save_merged()
-        except UsdemoError as exc:
-            self.say(str(exc), error=True)
+        except (UsdemoError, OSError) as exc:  # OSError: a read-only study, a full disk
+            self.say(describe(exc), error=True)
             return False
         self.say(said)
         self.study_written.emit("merges", str(self.recording_path))
