@@ -63,8 +63,9 @@ class MainWindow(QMainWindow):
         self.acquire = AcquireTab(study, rig_config, autostart=autostart)
         self.annotate = AnnotateTab(study)
         self.model = ModelTab(study, self.acquire.session)
+        self._message_from = None  # the tab whose line the status bar shows (None: the window's own)
         for tab, title in zip(self.all_tabs(), ("Acquire", "Annotate", "Model")):
-            tab.message.connect(self.show_message)
+            tab.message.connect(lambda level, text, tab=tab: self.show_message(level, text, tab))
             self.tabs.addTab(tab, title)
         # One source of change for the study: every tab listens, none calls another to tell it news.
         self.hub = StudyHub(study, parent=self)
@@ -158,6 +159,9 @@ class MainWindow(QMainWindow):
     def _tab_changed(self, index: int) -> None:
         # The devices stream only while the Acquire tab is shown (or a recording is on).
         self.acquire.set_shown(self.tabs.widget(index) is self.acquire, self.tabs.tabText(index))
+        if self._message_from is not None and self._message_from is not self.tabs.widget(index):
+            self.statusBar().clearMessage()  # another tab's old line (an error kept until read) is not this tab's news
+            self._message_from = None
 
     def all_tabs(self) -> tuple[Tab, ...]:
         return (self.acquire, self.annotate, self.model)
@@ -178,7 +182,8 @@ class MainWindow(QMainWindow):
             return
         self.tabs.setCurrentIndex(TABS.index(name))
 
-    def show_message(self, level: str, text: str) -> None:
+    def show_message(self, level: str, text: str, source=None) -> None:
+        self._message_from = source
         prefix = {"error": "Error: ", "warn": "Warning: "}.get(level, "")
         self.statusBar().showMessage(prefix + text, 0 if level == "error" else 10000)
 

@@ -7,11 +7,19 @@ The cards speak plainly ("30 frames/s · none lost · delay 0.4 ms"); the precis
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
+from PySide6.QtGui import QFont, QFontMetrics
 from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QPushButton, QSizePolicy, QVBoxLayout, QWidget
 
 from usdemo.acquire.health import STREAM_TITLES, Health, overall
 
 COLOURS = {"ok": "#1e9e3a", "warn": "#e8a000", "bad": "#d62828", "off": "#9aa0a6"}
+WORDS = ("OK", "DROPPING", "LOW RATE", "NO DATA", "DISCONNECTED", "NOT CONNECTED", "CLOCK", "STARTING", "OFF")
+
+
+def _mono() -> QFont:
+    font = QFont("DejaVu Sans Mono")
+    font.setStyleHint(QFont.Monospace)
+    return font
 
 
 class StatusLight(QLabel):
@@ -48,15 +56,25 @@ class DeviceRow(QFrame):
         self.title.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)  # a narrow card clips the title,
         self.title.setMinimumWidth(60)
         self.word = QLabel("OFF")  # never the word
-        self.word.setSizePolicy(QSizePolicy.Minimum, QSizePolicy.Preferred)
         self.word.setStyleSheet("font-weight:bold; font-size:11pt;")
+        self.word.setAlignment(Qt.AlignRight | Qt.AlignVCenter)
+        # Room for the longest word, whatever the card shows now: "LOW RATE" is never cut to "LO".
+        bold = self.word.font()
+        bold.setBold(True)
+        bold.setPointSize(11)
+        self.word.setFixedWidth(max(QFontMetrics(bold).horizontalAdvance(w) for w in WORDS) + 6)
         self.detail = QLabel("")
         self.detail.setStyleSheet("font-family:'DejaVu Sans Mono',monospace;")
-        self.detail.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)  # a long line never widens the card
+        self.detail.setWordWrap(True)  # "delay 9.1 ms" goes onto a second line rather than off the card
+        self.detail.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)  # a long line never widens the card
         self.error = QLabel("")
         self.error.setWordWrap(True)
-        self.error.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.error.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
         self.error.setStyleSheet(f"color:{COLOURS['bad']};")
+        # Fixed heights: a message coming or going never changes the card's height, so nothing below it
+        # (the Session form) moves under the pointer.
+        self.detail.setFixedHeight(2 * QFontMetrics(_mono()).lineSpacing() + 2)
+        self.error.setFixedHeight(2 * self.error.fontMetrics().lineSpacing() + 2)
         self.button = QPushButton("Reconnect")
         self.button.setToolTip("close and reopen this device (not during a recording)")
         self.button.clicked.connect(lambda: self.reconnect_requested.emit(self.name))
@@ -86,7 +104,14 @@ class DeviceRow(QFrame):
         self.health = health
         self.word.setText(health.word)
         self.detail.setText(health.detail)
-        self.error.setText(health.error)
+        # The text follows the light: a past error beside a green light is said as past, in grey.
+        past = health.level in ("ok", "off") and bool(health.error)
+        self.error.setText(f"earlier: {health.error}" if past else health.error)
+        self.error.setToolTip(health.error)
+        colour = "#666" if past else COLOURS["warn" if health.level == "warn" else "bad"]
+        if self.error.property("colour") != colour:
+            self.error.setProperty("colour", colour)
+            self.error.setStyleSheet(f"color:{colour};")
         self.setToolTip(f"{STREAM_TITLES.get(self.name, self.name)}\n{health.figures}" if health.figures else "")
         self.button.setText("Connect" if health.word == "NOT CONNECTED" else "Reconnect")
 
