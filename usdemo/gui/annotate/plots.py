@@ -84,6 +84,8 @@ class SignalPlots(pg.GraphicsLayoutWidget):
             for axis in ("left", "bottom"):
                 plot.getAxis(axis).setPen(AXIS_PEN)
                 plot.getAxis(axis).setTextPen(AXIS_PEN)
+                # Seconds stay seconds: a short recording's axis never reads "time (s) (x0.001)" in ms.
+                plot.getAxis(axis).enableAutoSIPrefix(False)
             self.curves[name] = [plot.plot(pen=pg.mkPen(colour, width=1.3), antialias=True) for _, colour in curves]
             for curve in self.curves[name]:
                 # Moving the cursor line repaints the strip under it; without a cache every

@@ -135,6 +135,7 @@ class ReviewPanel(QWidget):
         layout.addWidget(self.view, 1)
         layout.addWidget(self.save)
         self._data: ReviewData | None = None
+        self._sized_for: int | None = None  # the frame count the columns were sized for
         # The statistics (and loading statsmodels the first time) take longer than a key
         # press may: they are computed in a worker and shown when ready.
         self._agreement_key: tuple | None = None
@@ -166,15 +167,19 @@ class ReviewPanel(QWidget):
             f"· annotators: {', '.join(data.names)}"
         )
         self._ask_agreement(data)
-        new_names = self.model.names != list(data.names)
+        new_names = self.model.names != list(data.names) or self._sized_for != data.ref.n_frames
         self.model.set_items(data.names, open_ if self.only_open.isChecked() else items)
         if new_names:
-            self._size_columns(len(data.names))
+            self._size_columns(len(data.names), data.ref.n_frames)
 
-    def _size_columns(self, n_names: int) -> None:
-        # Set once per set of annotators, never from the rows' text: the panel keeps its width.
+    def _size_columns(self, n_names: int, n_frames: int) -> None:
+        # Set once per set of annotators and recording, never from the rows' text: the panel keeps its width.
+        # The frames column fits the widest range this recording can have ("1610–1699"), never "161-1...".
+        self._sized_for = n_frames
+        metrics = self.view.fontMetrics()
+        frames = metrics.horizontalAdvance(f"{n_frames}–{n_frames}") + 16
         header = self.view.horizontalHeader()
-        for col, width in enumerate([56, 118] + [56] * n_names):
+        for col, width in enumerate([max(56, frames), 118] + [56] * n_names):
             header.resizeSection(col, width)
 
     def _ask_agreement(self, data: ReviewData) -> None:

@@ -35,6 +35,11 @@ REVIEW_POLL_MS = 2000  # how often review mode looks for other people's new labe
 BADGES = {1: ("GOOD · 1", COLOURS[1]), 0: ("UNACCEPTABLE · 0", COLOURS[0]), ABSENT: ("not labelled", (150, 150, 150))}
 
 
+def percent_done(done: int, total: int) -> int:
+    """Whole percent, rounded down: 100 only when every frame is done (696 of 697 is 99, not 100)."""
+    return 100 * done // total if total else 0
+
+
 class _Bridge(QObject):
     """Carries the frame cache's worker-thread callbacks into the GUI thread (queued)."""
 
@@ -450,7 +455,7 @@ class AnnotateTab(PeopleMixin, QWidget):
         else:
             self.progress.setRange(0, total)
             self.progress.setValue(done)
-            self.progress.setFormat(f"labelled {done} / {total} ({100 * done / max(total, 1):.0f}%)")
+            self.progress.setFormat(f"labelled {done} / {total} ({percent_done(done, total)}%)")
 
     # -- review mode --------------------------------------------------------------------------
     def set_review_mode(self, on: bool) -> bool:

@@ -32,28 +32,39 @@ class CurvesView(QWidget):
         self.loss_plot = pg.PlotWidget(title="Loss per epoch")
         self.score_plot = pg.PlotWidget(title="Accuracy, balanced accuracy and ROC-AUC per epoch")
         self.curves: dict[str, pg.PlotDataItem] = {}
+        self.legends: list[pg.LegendItem] = []
         for plot, series in ((self.loss_plot, LOSS), (self.score_plot, SCORES)):
             plot.setBackground("w")
             plot.showGrid(x=True, y=True, alpha=0.3)
             plot.setLabel("bottom", "epoch")
-            # Loss falls and scores rise: each legend goes where its curves are not.
-            plot.addLegend(offset=(-10, 10) if plot is self.loss_plot else (-10, -10),
-                           brush=pg.mkBrush(255, 255, 255, 210))
+            for axis in ("left", "bottom"):
+                plot.getAxis(axis).enableAutoSIPrefix(False)
+            # The legend sits under the plot, in a row of its own: never over a curve, wherever the curves go.
+            legend = pg.LegendItem(colCount=2)  # two a row: the legend never asks the plot for more width
+            plot.getPlotItem().layout.addItem(legend, 4, 1)
+            self.legends.append(legend)
             for key, name, colour in series:
-                self.curves[key] = plot.plot([], [], name=name, pen=pg.mkPen(colour, width=2),
+                self.curves[key] = plot.plot([], [], pen=pg.mkPen(colour, width=2),
                                              symbol="o", symbolSize=5, symbolBrush=colour)
+                legend.addItem(self.curves[key], name)
             layout.addWidget(plot)
         self.score_plot.setYRange(0.0, 1.0)
         self.stage_line = pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=Qt.DashLine))
         self.stage_line.setVisible(False)
         self.loss_plot.addItem(self.stage_line)
         self.rows: list[dict] = []
+        self.set_history([])
 
     def set_history(self, rows: list[dict], title: str = "") -> None:
         self.rows = list(rows)
         x = _column(self.rows, "global_epoch")
         if len(x) and np.isnan(x).any():
             x = np.arange(1, len(self.rows) + 1, dtype=float)
+        for plot in (self.loss_plot, self.score_plot):
+            if self.rows:
+                plot.enableAutoRange(axis="x")
+            else:
+                plot.setXRange(1, 2)  # no epoch yet: epochs from 1, not 0.1 ... 0.9
         for key, item in self.curves.items():
             y = _column(self.rows, key)
             keep = np.isfinite(y)

@@ -6,7 +6,7 @@ import math
 
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QGridLayout, QLabel, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QGridLayout, QLabel, QSizePolicy, QTableWidget, QTableWidgetItem, QVBoxLayout, QWidget
 
 from usdemo.gui.model.curves import CurvesView
 from usdemo.model.runs import RunSummary
@@ -29,6 +29,19 @@ def fill_table(table: QTableWidget, header: list[str], rows: list[list]) -> None
     table.resizeColumnsToContents()
 
 
+MAX_ROWS_SHOWN = 8  # a table taller than this scrolls
+
+
+def _fit_rows(table: QTableWidget) -> None:
+    """Make ``table`` exactly as tall as its header and rows (up to MAX_ROWS_SHOWN): no row hidden behind a
+    scroll bar in a table that has room for it."""
+    rows = min(table.rowCount(), MAX_ROWS_SHOWN)
+    height = table.horizontalHeader().sizeHint().height() + 2 * table.frameWidth()
+    height += sum(table.rowHeight(r) for r in range(rows)) if rows else table.verticalHeader().defaultSectionSize()
+    height += table.horizontalScrollBar().sizeHint().height()  # room for it, shown or not: the rows stay whole
+    table.setFixedHeight(height)
+
+
 class RunDetail(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -37,14 +50,14 @@ class RunDetail(QWidget):
         self.confusion = QTableWidget(2, 2)
         self.confusion.setFixedHeight(96)
         self.per_subject = QTableWidget()
-        self.per_subject.setMaximumHeight(150)
+        self.per_subject.setSizePolicy(QSizePolicy.Preferred, QSizePolicy.Fixed)  # as tall as its rows (_fit_rows)
         self.roc = pg.PlotWidget(title="ROC curve")
         self.roc.setBackground("w")
         self.roc.setLabel("bottom", "false positive rate")
         self.roc.setLabel("left", "true positive rate")
         self.roc.setXRange(0, 1)
         self.roc.setYRange(0, 1)
-        self.roc.setMinimumHeight(220)
+        self.roc.setMinimumHeight(160)
         self.roc.plot([0, 1], [0, 1], pen=pg.mkPen("#bbb", style=Qt.DashLine))
         self.roc_curve = self.roc.plot([], [], pen=pg.mkPen("#9467bd", width=2))
         self.roc_note = QLabel()
@@ -88,6 +101,7 @@ class RunDetail(QWidget):
                      report.get("roc_auc"), report.get("f1")])
         fill_table(self.per_subject, ["subject", "frames", "accuracy", "balanced acc.", "ROC-AUC", "F1"],
                    rows if report else [])
+        _fit_rows(self.per_subject)
         roc = report.get("roc") or {}
         self.roc_curve.setData(roc.get("fpr", []), roc.get("tpr", []))
         auc = report.get("roc_auc")

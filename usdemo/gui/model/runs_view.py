@@ -9,6 +9,7 @@ from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
     QHBoxLayout,
+    QHeaderView,
     QLabel,
     QListWidget,
     QListWidgetItem,
@@ -71,7 +72,7 @@ class RunsView(QWidget):
         pick.addWidget(self.compare_b, 1)
         cv.addLayout(pick)
         cv.addWidget(self.compare_table, 1)
-        side = QTabWidget()
+        side = self.side = QTabWidget()
         side.addTab(evaluate, "Evaluate")
         side.addTab(compare, "Compare two runs")
         top = QWidget()
@@ -191,8 +192,21 @@ class RunsView(QWidget):
         if a < 0 or b < 0 or not self.runs:
             fill_table(self.compare_table, ["", "A", "B", "B - A"], [])
             return
-        fill_table(self.compare_table, ["", self.runs[a].name, self.runs[b].name, "B - A"],
+        # Short headers (the runs' names are in the boxes above and the tooltips): the four columns fit the
+        # side panel, the first one giving way (its long setting names elided) before B goes off-screen.
+        fill_table(self.compare_table, ["", "A", "B", "B - A"],
                    [list(r) for r in core.compare_runs(self.runs[a], self.runs[b])])
+        for column, name in ((1, self.runs[a].name), (2, self.runs[b].name)):
+            self.compare_table.horizontalHeaderItem(column).setToolTip(name)
+        header = self.compare_table.horizontalHeader()
+        header.setSectionResizeMode(0, QHeaderView.Stretch)
+        for column in (1, 2, 3):
+            header.setSectionResizeMode(column, QHeaderView.ResizeToContents)
+        for row in range(self.compare_table.rowCount()):
+            for column in range(4):
+                item = self.compare_table.item(row, column)
+                if item is not None:
+                    item.setToolTip(item.text())
 
     def shutdown(self) -> bool:
         if self.worker is not None:
