@@ -143,8 +143,15 @@ class MainWindow(QMainWindow):
         study, emit = self.study, self._read_only_found.emit
         self.read_only = None
         self.read_only_label.hide()
-        threading.Thread(target=lambda: emit(study.root, study.read_only()), name="usdemo-writable",
-                         daemon=True).start()
+
+        def probe():
+            why = study.read_only()
+            try:
+                emit(study.root, why)
+            except RuntimeError:  # the window closed meanwhile
+                pass
+
+        threading.Thread(target=probe, name="usdemo-writable", daemon=True).start()
 
     def _read_only_known(self, root, why) -> None:
         if root != self.study.root or why is None:

@@ -84,7 +84,10 @@ class StudyHub(QObject):
             except Exception:  # a folder that vanished: nothing to say this time
                 log.exception("looking at the study folder failed")
                 state = None
-            emit(study.root, (state, quiet))
+            try:
+                emit(study.root, (state, quiet))
+            except RuntimeError:  # the window closed meanwhile: nobody to tell
+                pass
 
         threading.Thread(target=work, name="usdemo-study-look", daemon=True).start()
 
