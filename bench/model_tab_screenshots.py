@@ -1,11 +1,14 @@
-"""Make the phantom study and the run behind docs/img/model-tab.png and docs/img/guide-view.png, then take them.
+"""Make the phantom study, the run and the ablation behind the Model tab's pictures, then take them.
 
-    python bench/model_tab_screenshots.py --study /tmp/model-tab-study [--out docs/img]
+    python bench/model_tab_screenshots.py --study /tmp/model-tab-study [--out docs/img] [--quick]
 
 Four simulated subjects of 40 s at 4 fps (96 x 96), labelled by three simulated sonographers
 and merged, plus one imported recording nobody labelled; one Net4 run on the small backbone
-(64 px, 4 warm-start + 8 joint epochs, SIM-04 held out). The screenshots are the real app's
-(`usdemo gui --tab model|guide --screenshot`). About 12 minutes on a busy 2-core machine.
+(64 px, 4 warm-start + 8 joint epochs, SIM-04 held out), evaluated once on SIM-04; one
+ablation (3 folds by subject, Net1-Net4 at 32 px, 2 epochs each). The screenshots are the
+real app's (`usdemo gui --tab model|runs|ablation|guide --screenshot`): docs/img/model-tab.png,
+runs-view.png, ablation-view.png and guide-view.png. About 15 minutes on a busy 2-core
+machine; --quick (20 s subjects, 2 + 4 epochs) about 4.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ def main() -> int:
     p.add_argument("--study", required=True, help="folder for the study (must not exist yet)")
     p.add_argument("--out", default=str(ROOT / "docs" / "img"), help="folder for the two PNGs (default docs/img)")
     p.add_argument("--json", help="write what was made (commit, study, run metrics) here")
+    p.add_argument("--quick", action="store_true", help="shorter subjects and fewer epochs (pictures of the views, not of a good model)")
     args = p.parse_args()
     import torch
 
@@ -34,20 +38,29 @@ def main() -> int:
 
     from usdemo.jobs import run_to_end
     from usdemo.model import TrainConfig
-    from usdemo.model.runs import train_job
+    from usdemo.model.ablation import ablate
+    from usdemo.model.runs import evaluation_job, train_job
 
-    study = make_study(Path(args.study), subjects=(1, 2, 3, 4), seconds=40.0, size=(96, 96), fps=4.0)
+    seconds, warm, epochs = (20.0, 2, 4) if args.quick else (40.0, 4, 8)
+    study = make_study(Path(args.study), subjects=(1, 2, 3, 4), seconds=seconds, size=(96, 96), fps=4.0)
     data = [str(p) for p in study.recordings() if p.name.startswith("SIM")]
-    cfg = TrainConfig(data=data, out=str(study.runs_dir / "net4-small-64"), backbone="small", image_size=64, epochs=8,
-                      warm_start_epochs=4, batch_size=20, tensorboard=False, num_workers=0, val_subject="SIM-04")
+    cfg = TrainConfig(data=data, out=str(study.runs_dir / "net4-small-64"), backbone="small", image_size=64,
+                      epochs=epochs, warm_start_epochs=warm, batch_size=20, tensorboard=False, num_workers=0,
+                      val_subject="SIM-04")
     result = run_to_end(train_job(cfg))
+    run_to_end(evaluation_job(Path(cfg.out), [p for p in data if "SIM-04" in p]))  # the Runs view's ROC curve
+    base = cfg.replace(out=str(study.runs_dir / "ablation-small-32"), image_size=32, epochs=2, warm_start_epochs=0,
+                       variant="net4", val_subject=None)
+    run_to_end(ablate(base, folds=3))
     shots = {}
-    for tab, name in (("model", "model-tab.png"), ("guide", "guide-view.png")):
+    for tab, name in (("model", "model-tab.png"), ("runs", "runs-view.png"), ("ablation", "ablation-view.png"),
+                      ("guide", "guide-view.png")):
         shots[tab] = str(Path(args.out) / name)
         subprocess.run([sys.executable, "-m", "usdemo", "gui", "--study", str(study.root), "--tab", tab,
                         "--screenshot", shots[tab], "--wait", "1"], check=True)
     commit = git_commit()["commit"]
-    made = {"commit": commit, "study": str(study.root), "config": cfg.to_dict(), "report": result.report, "screenshots": shots}
+    made = {"commit": commit, "command": " ".join(["python", "bench/model_tab_screenshots.py", *sys.argv[1:]]),
+            "study": str(study.root), "config": cfg.to_dict(), "report": result.report, "screenshots": shots}
     print(f"{'what':<28}value")
     print(f"{'validation accuracy':<28}{result.report.get('accuracy', float('nan')):.3f}")
     print(f"{'validation ROC-AUC':<28}{result.report.get('roc_auc') or float('nan'):.3f}")

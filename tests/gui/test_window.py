@@ -122,3 +122,11 @@ def test_the_start_dialog_lists_recent_studies_and_opens_one(qtbot, study, tmp_p
     assert "not a usdemo study" in chooser.error.text()
     assert chooser.choose(tmp_path / "fresh", create=True)
     assert chooser.study.root == (tmp_path / "fresh").resolve() and (tmp_path / "fresh" / "recordings").is_dir()
+
+
+def test_each_model_view_can_be_shown_by_name(qtbot, study):
+    window = open_window(qtbot, study, autostart=False)
+    for name in ("runs", "ablation", "guide"):
+        window.show_tab(name)
+        assert window.tabs.currentWidget() is window.model
+        assert window.model.views.currentWidget() is getattr(window.model, name)

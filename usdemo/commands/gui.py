@@ -18,7 +18,7 @@ from typing import Callable, Mapping
 from usdemo.commands.argtypes import number
 from usdemo.errors import ConfigError
 
-TABS = ("acquire", "annotate", "model", "guide")
+TABS = ("acquire", "annotate", "model", "runs", "ablation", "guide")
 
 
 _seconds = number(float, low=0, high=600)
@@ -35,7 +35,7 @@ def add_parser(sub) -> None:
     p.add_argument("--rig", metavar="RIG.toml", help="rig file (docs/rig.md); default: the simulated rig")
     p.add_argument("--screenshot", metavar="FILE.png",
                    help="render the window offscreen, save it as FILE.png and exit (no display needed)")
-    p.add_argument("--tab", choices=TABS, default="acquire", help="tab to show (default acquire); guide: the Model tab's Guide view")
+    p.add_argument("--tab", choices=TABS, default="acquire", help="tab to show (default acquire); runs, ablation, guide: the Model tab's Runs, Ablation and Guide views")
     p.add_argument("--wait", type=_seconds, default=2.0, metavar="SECONDS",
                    help="with --screenshot: seconds of live view before the picture, counted from when "
                    "the rig is up (default 2)")

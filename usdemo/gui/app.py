@@ -40,7 +40,7 @@ class Screenshot:
         self.timer.start(100)
 
     def _ready(self) -> bool:
-        if self.tab in ("model", "guide"):
+        if self.tab in ("model", "runs", "ablation", "guide"):
             return self.window.model.ready() or time.monotonic() - self.t_begin > RIG_START_LIMIT_S
         if self.tab != "acquire":
             return True

@@ -21,7 +21,7 @@ from usdemo.study import Study, recent_studies
 
 log = logging.getLogger(__name__)
 
-TABS = ("acquire", "annotate", "model", "guide")  # "guide": the Model tab's Guide view
+TABS = ("acquire", "annotate", "model", "runs", "ablation", "guide")  # runs, ablation, guide: the Model tab's views
 
 
 class Tab(Protocol):
@@ -183,9 +183,9 @@ class MainWindow(QMainWindow):
         self.setWindowTitle(f"usdemo — {self.study.name}  ({self.study.root})")
 
     def show_tab(self, name: str) -> None:
-        if name == "guide":
+        if name in ("runs", "ablation", "guide"):
             self.tabs.setCurrentWidget(self.model)
-            self.model.show_view("guide")
+            self.model.show_view(name)
             return
         self.tabs.setCurrentIndex(TABS.index(name))
 
