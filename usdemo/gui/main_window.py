@@ -164,11 +164,12 @@ class MainWindow(QMainWindow):
         QMessageBox.warning(self, "Read-only study", why)
 
     def _tab_changed(self, index: int) -> None:
-        # The devices stream only while the Acquire tab is shown (or a recording is on).
-        self.acquire.set_shown(self.tabs.widget(index) is self.acquire, self.tabs.tabText(index))
         if self._message_from is not None and self._message_from is not self.tabs.widget(index):
             self.statusBar().clearMessage()  # another tab's old line (an error kept until read) is not this tab's news
             self._message_from = None
+        # The devices stream only while the Acquire tab is shown (or a recording is on); what that
+        # changes is said after the old line went.
+        self.acquire.set_shown(self.tabs.widget(index) is self.acquire, self.tabs.tabText(index))
 
     def all_tabs(self) -> tuple[Tab, ...]:
         return (self.acquire, self.annotate, self.model)
