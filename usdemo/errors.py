@@ -46,9 +46,9 @@ def describe_os_error(exc: OSError) -> str | None:
     where = _where(exc)
     what = f" {where.replace(chr(92), '/').rsplit('/', 1)[-1]}" if where else ""  # the file's name: the line stays short
     if exc.errno in READ_ONLY:
-        why = "the folder is read-only" if exc.errno == errno.EROFS else "permission denied"
-        return (f"cannot write{what} ({why}): nothing was saved; open a study in a folder you can write to "
-                "(Study > Open study…), or make this one writable")
+        why = "read-only folder" if exc.errno == errno.EROFS else "permission denied"
+        return (f"cannot write{what} ({why}): nothing was saved; open a study you can write to "
+                "(Study > Open study…) or make this one writable")
     if exc.errno == errno.ENOSPC:
         return f"cannot write{what}: the disk is full, nothing more was saved; free some space, then try again"
     return None

@@ -98,4 +98,6 @@ def test_recording_into_a_read_only_study_says_what_to_do(qtbot, read_only, make
     qtbot.waitUntil(lambda: "did not start" in tab.banner.text(), timeout=TIMEOUT_MS)
     _one_line(tab.banner.text())
     assert "read-only" in tab.banner.text() and not tab.session.recording
+    banner = tab.banner
+    assert banner.heightForWidth(banner.width()) <= banner.height(), "the banner's line is cut"
     assert not list(read_only.recordings_dir.glob("S01*"))
