@@ -24,3 +24,14 @@ def test_docs_gui_names_the_simulated_rig_s_own_video_size():
     text = (ROOT / "docs" / "gui.md").read_text()
     assert f"simulated rig runs {video['width']} × {video['height']} at {video['fps']:g} fps" in text
     assert "--frames k-1" in text  # the Guide view counts frames from 1, the command line from 0
+
+
+def test_the_model_tab_s_views_are_pictured_and_every_picture_exists():
+    import re
+
+    for page in ("user-guide.md", "gui.md"):
+        text = (ROOT / "docs" / page).read_text()
+        for name in ("model-tab.png", "runs-view.png", "ablation-view.png", "guide-view.png"):
+            assert f"(img/{name})" in text, f"docs/{page} does not show img/{name}"
+        for image in re.findall(r"!\[[^\]]*\]\((img/[^)]+)\)", text):
+            assert (ROOT / "docs" / image).is_file(), f"docs/{page} shows {image}, which does not exist"
