@@ -61,7 +61,9 @@ def check_recording(path, store: LabelStore) -> CheckedRecording:
         ref = RecordingRef(str(rec.session_id), int(rec.n_frames), path)
         store.folder(ref.session_id)  # refuses a session id that cannot name a folder
         frame_t = rec.stream("video").t_ns.astype(np.float64) * 1e-9
-        missing = [what for what, name in (("force", "ft"), ("pose", "imu")) if name not in rec.streams]
+        # A stream declared but never written (a video-only import) is as missing as one not declared.
+        missing = [what for what, name in (("force", "ft"), ("pose", "imu"))
+                   if name not in rec.streams or len(rec.stream(name)) == 0]
         markers = [(e.t_ns * 1e-9, e.detail) for e in rec.events if e.kind == "marker"]
     except UsdemoError:
         rec.close()

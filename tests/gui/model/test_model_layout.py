@@ -78,3 +78,15 @@ def test_short_recordings_plot_seconds_and_progress_never_rounds_up_to_done(qtbo
     panel._size_columns(3, 1700)
     need = panel.view.fontMetrics().horizontalAdvance("1610–1699")
     assert panel.view.horizontalHeader().sectionSize(0) > need, "review rows' frame ranges are cut"
+
+
+def test_a_recording_with_empty_force_and_pose_says_so_over_its_plots(qtbot, study):
+    from usdemo.gui.annotate.tab import AnnotateTab
+
+    tab = AnnotateTab(study, annotator="ana", decoder="thread")
+    qtbot.addWidget(tab)
+    tab.resize(1280, 770)
+    tab.show()
+    assert tab.open_recording(study.recordings_dir / "EXT-01_import.h5")  # video only: ft and imu are empty
+    assert tab.plots.notice.toPlainText() == "no force or pose stream in this recording"
+    tab.shutdown()
