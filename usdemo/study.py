@@ -58,18 +58,48 @@ class Study:
             info = {"format": STUDY_FORMAT, "version": 1, "name": study.root.name,
                     "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
             tmp = meta.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-            os.replace(tmp, meta)
+            try:
+                tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+                os.replace(tmp, meta)
+            except OSError as exc:
+                from usdemo.errors import describe
+
+                raise ConfigError(f"{study.root}: cannot make a study here: {describe(exc)}") from None
         else:
             raise ConfigError(f"{study.root}: not a usdemo study (no {STUDY_FILE}); create one with `usdemo gui --study DIR`")
         for sub in (study.recordings_dir, study.labels_dir, study.runs_dir):
-            sub.mkdir(parents=True, exist_ok=True)
+            try:
+                sub.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:  # a read-only study still opens (to look at); the window says it is read-only
+                from usdemo.errors import READ_ONLY
+
+                if exc.errno not in READ_ONLY:
+                    raise
         remember_study(study.root)
         return study
 
     @property
     def name(self) -> str:
         return self.root.name
+
+    def read_only(self) -> str | None:
+        """Why nothing can be saved into this study (one line saying what to do), or None when it is writable.
+
+        Tried, not guessed from permission bits: a file is made and removed in each folder the study writes.
+        """
+        import tempfile
+
+        from usdemo.errors import READ_ONLY
+
+        for folder in (self.recordings_dir, self.labels_dir, self.runs_dir):
+            try:
+                with tempfile.TemporaryFile(dir=folder):
+                    pass
+            except OSError as exc:
+                if exc.errno in READ_ONLY:
+                    return (f"this study is read-only: nothing can be saved in {self.root} (recordings, labels, runs); "
+                            "open a study in a folder you can write to (Study > Open study…), or make this one writable")
+        return None
 
     @property
     def recordings_dir(self) -> Path:
@@ -159,3 +189,55 @@ def remember_study(root: Path) -> None:
         os.replace(tmp, path)
     except OSError:
         pass  # a read-only home must not stop anybody from working
+
+
+# -- what changed in a study folder ------------------------------------------------------------
+CHANGE_KINDS = ("recordings", "labels", "merges", "runs", "study")
+
+
+def _stats(paths) -> tuple:
+    out = []
+    for path in paths:
+        try:
+            st = path.stat()
+        except OSError:  # removed between the listing and the stat
+            continue
+        out.append((path.as_posix(), st.st_size, st.st_mtime_ns))
+    return tuple(sorted(out))
+
+
+def _files(folder: Path, depth: int) -> list[Path]:
+    """The files under ``folder`` at most ``depth`` levels down (a run's epochs or an ablation's folds)."""
+    found, level = [], [folder]
+    for _ in range(depth + 1):
+        below = []
+        for d in level:
+            try:
+                with os.scandir(d) as it:
+                    for entry in it:
+                        if entry.is_dir(follow_symlinks=False):
+                            below.append(Path(entry.path))
+                        elif entry.is_file():
+                            found.append(Path(entry.path))
+            except OSError:
+                continue
+        level = below
+    return found
+
+
+def folder_state(study: Study) -> dict[str, tuple]:
+    """Per kind of change (CHANGE_KINDS), the names, sizes and times of the files that make it: two
+    states differ in a kind exactly when something of that kind was written. Cheap (stat calls only);
+    called off the GUI thread by the window's study watcher, for this window's writes and other processes'."""
+    labels = _files(study.labels_dir, 2)
+    return {
+        "recordings": _stats(study.recordings_dir.glob("*.h5")),
+        "labels": _stats(p for p in labels if p.suffix == ".jsonl"),
+        "merges": _stats(p for p in labels if p.name.startswith("merged.")),
+        "runs": _stats(p for p in _files(study.runs_dir, 4) if p.suffix in (".json", ".csv", ".pt", ".png")),
+        "study": _stats([study.root / STUDY_FILE]),
+    }
+
+
+def changed_kinds(before: dict[str, tuple], after: dict[str, tuple]) -> frozenset[str]:
+    return frozenset(k for k in CHANGE_KINDS if before.get(k) != after.get(k))

@@ -5,20 +5,23 @@ from __future__ import annotations
 import logging
 from typing import Protocol
 
-from PySide6.QtCore import SignalInstance
+import threading
+
+from PySide6.QtCore import Qt, Signal, SignalInstance
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import QFileDialog, QMainWindow, QMessageBox, QTabWidget
+from PySide6.QtWidgets import QFileDialog, QLabel, QMainWindow, QMessageBox, QTabWidget
 
 from usdemo.acquire.rig import RigConfig
 from usdemo.errors import UsdemoError
 from usdemo.gui.acquire.tab import AcquireTab
 from usdemo.gui.annotate.tab import AnnotateTab
 from usdemo.gui.model.tab import ModelTab
+from usdemo.gui.study_hub import StudyChange, StudyHub
 from usdemo.study import Study, recent_studies
 
 log = logging.getLogger(__name__)
 
-TABS = ("acquire", "annotate", "model", "guide")  # "guide": the Model tab's Guide view
+TABS = ("acquire", "annotate", "model", "runs", "ablation", "guide")  # runs, ablation, guide: the Model tab's views
 
 
 class Tab(Protocol):
@@ -29,8 +32,10 @@ class Tab(Protocol):
     def set_study(self, study: Study) -> None:
         """Show another study (raises UsdemoError when the tab cannot let go of this one)."""
 
-    def recording_added(self, path: str) -> None:
-        """A recording was just saved into the study."""
+    def study_changed(self, change: StudyChange) -> None:
+        """Something in the study folder changed (recordings, labels, merges, runs; this window or another
+        process wrote it): re-read what the tab shows. A tab that writes into the study says so on an
+        optional ``study_written(kind, path)`` signal, and every tab hears it at once."""
 
     def shutdown(self) -> bool:
         """The window closes: release what the tab holds (True when all was released cleanly).
@@ -41,23 +46,40 @@ class Tab(Protocol):
 
 
 class MainWindow(QMainWindow):
+    _read_only_found = Signal(object, object)  # (study root, why it is read-only or None), from a thread
+
     def __init__(self, study: Study, rig_config: RigConfig | None = None, autostart: bool = True):
         super().__init__()
         self.study = study
+        self.read_only: str | None = None  # why nothing can be saved into the study shown, None when it can
+        self.read_only_label = QLabel()
+        self.read_only_label.setStyleSheet("color:#b00020; font-weight:bold;")
+        self.read_only_label.hide()
+        self.statusBar().addPermanentWidget(self.read_only_label)
+        self._read_only_found.connect(self._read_only_known, Qt.QueuedConnection)
         self.tabs = QTabWidget()
         self.tabs.setDocumentMode(True)
         self.setCentralWidget(self.tabs)
         self.acquire = AcquireTab(study, rig_config, autostart=autostart)
         self.annotate = AnnotateTab(study)
         self.model = ModelTab(study, self.acquire.session)
+        self._message_from = None  # the tab whose line the status bar shows (None: the window's own)
         for tab, title in zip(self.all_tabs(), ("Acquire", "Annotate", "Model")):
-            tab.message.connect(self.show_message)
+            tab.message.connect(lambda level, text, tab=tab: self.show_message(level, text, tab))
             self.tabs.addTab(tab, title)
-        self.acquire.recording_saved.connect(self._recording_saved)
+        # One source of change for the study: every tab listens, none calls another to tell it news.
+        self.hub = StudyHub(study, parent=self)
+        for tab in self.all_tabs():
+            self.hub.changed.connect(lambda change, tab=tab: self._tell(tab, change))
+            written = getattr(tab, "study_written", None)
+            if written is not None:
+                written.connect(self.hub.announce)
+        self.acquire.recording_saved.connect(lambda path: self.hub.announce("recordings", path))
         self.tabs.currentChanged.connect(self._tab_changed)
         self._build_menus()
         self._set_title()
         self.resize(1280, 800)
+        self._check_writable()
 
     # -- menus and the study -------------------------------------------------------------------
     def _build_menus(self) -> None:
@@ -109,36 +131,67 @@ class MainWindow(QMainWindow):
         if not self.annotate.shutdown():
             return
         self.study = study
+        self.hub.set_study(study)
         for tab in self.all_tabs():
             tab.set_study(study)
         self._set_title()
         self.show_message("info", f"study {study.root}")
+        self._check_writable()
+
+    def _check_writable(self) -> None:
+        """Warn at once when the study cannot be written (tried in a thread: a slow share must not stall)."""
+        study, emit = self.study, self._read_only_found.emit
+        self.read_only = None
+        self.read_only_label.hide()
+
+        def probe():
+            why = study.read_only()
+            try:
+                emit(study.root, why)
+            except RuntimeError:  # the window closed meanwhile
+                pass
+
+        threading.Thread(target=probe, name="usdemo-writable", daemon=True).start()
+
+    def _read_only_known(self, root, why) -> None:
+        if root != self.study.root or why is None:
+            return
+        self.read_only = why
+        self.read_only_label.setText("read-only study: nothing can be saved")
+        self.read_only_label.setToolTip(why)
+        self.read_only_label.show()
+        self.show_message("warn", why)
+        QMessageBox.warning(self, "Read-only study", why)
 
     def _tab_changed(self, index: int) -> None:
-        # The devices stream only while the Acquire tab is shown (or a recording is on).
+        if self._message_from is not None and self._message_from is not self.tabs.widget(index):
+            self.statusBar().clearMessage()  # another tab's old line (an error kept until read) is not this tab's news
+            self._message_from = None
+        # The devices stream only while the Acquire tab is shown (or a recording is on); what that
+        # changes is said after the old line went.
         self.acquire.set_shown(self.tabs.widget(index) is self.acquire, self.tabs.tabText(index))
 
     def all_tabs(self) -> tuple[Tab, ...]:
         return (self.acquire, self.annotate, self.model)
 
-    def _recording_saved(self, path: str) -> None:
-        for tab in self.all_tabs():
-            try:
-                tab.recording_added(path)  # the new recording is ready to label
-            except Exception:
-                log.exception("a tab could not take the new recording")
+    def _tell(self, tab: Tab, change: StudyChange) -> None:
+        try:
+            tab.study_changed(change)
+        except Exception:
+            log.exception("%s could not take the study's change", type(tab).__name__)
 
     def _set_title(self) -> None:
         self.setWindowTitle(f"usdemo — {self.study.name}  ({self.study.root})")
 
     def show_tab(self, name: str) -> None:
-        if name == "guide":
+        if name in ("runs", "ablation", "guide"):
             self.tabs.setCurrentWidget(self.model)
-            self.model.show_view("guide")
+            self.model.show_view(name)
             return
         self.tabs.setCurrentIndex(TABS.index(name))
 
-    def show_message(self, level: str, text: str) -> None:
+    def show_message(self, level: str, text: str, source=None) -> None:
+        self._message_from = source
         prefix = {"error": "Error: ", "warn": "Warning: "}.get(level, "")
         self.statusBar().showMessage(prefix + text, 0 if level == "error" else 10000)
 
@@ -156,6 +209,7 @@ class MainWindow(QMainWindow):
                 event.ignore()
                 return
         # The window really closes now: release everything, the recording's file last but surely.
+        self.hub.close()
         for tab in (self.annotate, self.model, self.acquire):
             try:
                 if not tab.shutdown():

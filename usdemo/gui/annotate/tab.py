@@ -23,7 +23,7 @@ from PySide6.QtWidgets import QFileDialog, QMessageBox, QWidget
 from usdemo.annotate import ABSENT, AnnotationSession
 from usdemo.annotate.review import PLAIN_SOURCE
 from usdemo.annotate.workspace import AnnotationWorkspace, check_recording
-from usdemo.errors import UsdemoError
+from usdemo.errors import UsdemoError, describe
 from usdemo.gui.annotate.keys import KeyHandler
 from usdemo.gui.annotate.layout import setup_ui
 from usdemo.gui.annotate.people import PeopleMixin
@@ -33,6 +33,11 @@ from usdemo.recording.frame_cache import FrameCache
 
 REVIEW_POLL_MS = 2000  # how often review mode looks for other people's new labels
 BADGES = {1: ("GOOD · 1", COLOURS[1]), 0: ("UNACCEPTABLE · 0", COLOURS[0]), ABSENT: ("not labelled", (150, 150, 150))}
+
+
+def percent_done(done: int, total: int) -> int:
+    """Whole percent, rounded down: 100 only when every frame is done (696 of 697 is 99, not 100)."""
+    return 100 * done // total if total else 0
 
 
 class _Bridge(QObject):
@@ -48,6 +53,7 @@ class AnnotateTab(PeopleMixin, QWidget):
 
     frame_shown = Signal(int)  # a frame was put on screen
     message = Signal(str, str)  # (level, text): a one-line message for the window's status bar
+    study_written = Signal(str, str)  # (kind, path): this tab wrote into the study (the window's StudyHub)
 
     def __init__(self, study, parent=None, *, annotator: str | None = None, cache_budget_bytes: int | None = None, decoder: str = "h5py-process"):
         super().__init__(parent)
@@ -101,6 +107,17 @@ class AnnotateTab(PeopleMixin, QWidget):
         self.name_edit.clear()
         self._wanted = 0
         self._start(None)
+
+    def study_changed(self, change) -> None:
+        """The study folder changed (usdemo.gui.study_hub): new recordings are listed (the newest opened
+        when none is), others' labels reach review mode now rather than at its next poll."""
+        if "recordings" in change:
+            if change.added:
+                self.recording_added(str(change.added[-1]))
+            else:
+                self.refresh_recordings()
+        if change.any("labels", "merges"):
+            self._poll_review()
 
     def recording_added(self, path: str) -> None:
         """A recording was just saved into the study: offer it for labelling at once (and
@@ -159,7 +176,7 @@ class AnnotateTab(PeopleMixin, QWidget):
     def say(self, text: str, error: bool = False) -> None:
         self.message_label.setStyleSheet("color: #b00020;" if error else "color: #1b5e20;")
         self.message_label.setText(text)
-        self.message.emit("info", text)
+        self.message.emit("error" if error else "info", text)
 
     # -- who and what: usdemo.gui.annotate.people ------------------------------------------
     def refresh_recordings(self) -> None:
@@ -367,7 +384,12 @@ class AnnotateTab(PeopleMixin, QWidget):
             said = " · ".join(f"{name} {'–' if v < 0 else v}" for name, v in zip(self.review.names, self.review.matrix[frame]))
             merged = int(self.review.merged_labels[frame])
             source = str(self.review.result.source[frame])
-            detail = f"votes: {said}   merged: {'undecided' if merged < 0 else merged} ({PLAIN_SOURCE.get(source, source)})"
+            why = PLAIN_SOURCE.get(source, source)
+            if source in ("adjudicated", "adjudicators-disagree"):  # name who decided, as everywhere a decision shows
+                deciders = self.review.deciders(frame)
+                why = (f"decided by {' and '.join(deciders)}" if source == "adjudicated"
+                       else f"adjudicators disagree: {', '.join(deciders)}")
+            detail = f"votes: {said}   merged: {'undecided' if merged < 0 else merged} ({why})"
         self.detail.setText(detail)
 
     def _selection_changed(self, selection) -> None:
@@ -433,7 +455,7 @@ class AnnotateTab(PeopleMixin, QWidget):
         else:
             self.progress.setRange(0, total)
             self.progress.setValue(done)
-            self.progress.setFormat(f"labelled {done} / {total} ({100 * done / max(total, 1):.0f}%)")
+            self.progress.setFormat(f"labelled {done} / {total} ({percent_done(done, total)}%)")
 
     # -- review mode --------------------------------------------------------------------------
     def set_review_mode(self, on: bool) -> bool:
@@ -514,10 +536,11 @@ class AnnotateTab(PeopleMixin, QWidget):
             return False
         try:
             said = self.workspace.save_merged()
-        except UsdemoError as exc:
-            self.say(str(exc), error=True)
+        except (UsdemoError, OSError) as exc:  # OSError: a read-only study, a full disk
+            self.say(describe(exc), error=True)
             return False
         self.say(said)
+        self.study_written.emit("merges", str(self.recording_path))
         return True
 
     # -- Qt ------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
     QHBoxLayout,
+    QHeaderView,
     QLabel,
     QListWidget,
     QListWidgetItem,
@@ -83,7 +84,7 @@ class RunsView(QWidget):
         pick.addWidget(self.compare_b, 1)
         cv.addLayout(pick)
         cv.addWidget(self.compare_table, 1)
-        side = QTabWidget()
+        side = self.side = QTabWidget()
         side.addTab(evaluate, "Evaluate")
         side.addTab(compare, "Compare two runs")
         top = QWidget()
@@ -111,6 +112,10 @@ class RunsView(QWidget):
         self.refresh()
 
     def refresh(self) -> None:
+        """Re-read the runs and the recordings; the run open and the two compared stay chosen."""
+        chosen = self.selected()
+        keep = chosen.name if chosen is not None else None
+        pair = [box.currentText() for box in (self.compare_a, self.compare_b)]
         self.runs = core.list_runs(self.study.runs_dir)
         rows, figures = [], []
         for r in self.runs:
@@ -130,11 +135,11 @@ class RunsView(QWidget):
                 item.setForeground(QColor("#b00020"))
         self.table.blockSignals(False)
         names = [r.name for r in self.runs]
-        for box, default in ((self.compare_a, 1), (self.compare_b, 0)):
+        for box, default, name in ((self.compare_a, 1, pair[0]), (self.compare_b, 0, pair[1])):
             box.blockSignals(True)
             box.clear()
             box.addItems(names)
-            box.setCurrentIndex(min(default, len(names) - 1))
+            box.setCurrentIndex(names.index(name) if name in names else min(default, len(names) - 1))
             box.blockSignals(False)
         self._compare()
         self.recordings.clear()
@@ -146,7 +151,7 @@ class RunsView(QWidget):
                 item.setCheckState(Qt.Unchecked)
                 self.recordings.addItem(item)
         if self.runs:
-            self.table.selectRow(0)
+            self.table.selectRow(names.index(keep) if keep in names else 0)
 
     def selected(self) -> core.RunSummary | None:
         rows = self.table.selectionModel().selectedRows()
@@ -207,8 +212,21 @@ class RunsView(QWidget):
         if a < 0 or b < 0 or not self.runs:
             fill_table(self.compare_table, ["", "A", "B", "B - A"], [])
             return
-        fill_table(self.compare_table, ["", self.runs[a].name, self.runs[b].name, "B - A"],
+        # Short headers (the runs' names are in the boxes above and the tooltips): the four columns fit the
+        # side panel, the first one giving way (its long setting names elided) before B goes off-screen.
+        fill_table(self.compare_table, ["", "A", "B", "B - A"],
                    [list(r) for r in core.compare_runs(self.runs[a], self.runs[b])])
+        for column, name in ((1, self.runs[a].name), (2, self.runs[b].name)):
+            self.compare_table.horizontalHeaderItem(column).setToolTip(name)
+        header = self.compare_table.horizontalHeader()
+        header.setSectionResizeMode(0, QHeaderView.Stretch)
+        for column in (1, 2, 3):
+            header.setSectionResizeMode(column, QHeaderView.ResizeToContents)
+        for row in range(self.compare_table.rowCount()):
+            for column in range(4):
+                item = self.compare_table.item(row, column)
+                if item is not None:
+                    item.setToolTip(item.text())
 
     def shutdown(self) -> bool:
         if self.worker is not None:

@@ -28,6 +28,7 @@ from usdemo.model import runs as core
 class TrainView(QWidget):
     message = Signal(str, str)
     run_finished = Signal(str)  # the run folder, when a training ends (finished or stopped)
+    running_changed = Signal(bool)  # a training started (True) or ended: one training at a time
 
     def __init__(self, study, parent=None):
         super().__init__(parent)
@@ -36,7 +37,11 @@ class TrainView(QWidget):
         self.clock: core.TrainingClock | None = None
         self.statuses: list[core.RecordingStatus] = []
         self.current_out: Path | None = None
-        self.resumable: Path | None = None
+        self.resumable: Path | None = None  # a stopped run's folder (it holds last.pt)
+        self._reader: JobWorker | None = None  # re-reads the study when its folder changed
+        self._read_again = False
+        self.blocked = ""  # why Train and Resume wait (an ablation runs), "" when they may start
+        self._was_busy = False
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["recording", "frames", "labels"])
         self.tree.setColumnWidth(0, 135)
@@ -96,7 +101,29 @@ class TrainView(QWidget):
         self.refresh()
 
     def refresh(self) -> None:
-        self.statuses = core.recording_statuses(self.study)
+        """Re-read the study now (at the start, and in tests); a change seen later: :meth:`refresh_later`."""
+        self._show_study(*_read_study(self.study))
+
+    def refresh_later(self) -> None:
+        """Re-read the study off the GUI thread (the study's folder changed) and show it when read."""
+        if self._reader is not None:
+            self._read_again = True
+            return
+        study, self._read_again = self.study, False
+        self._reader = JobWorker(lambda stop: _reading(study), "study reading", self)
+        self._reader.finished.connect(lambda read, study=study: self._read(study, read))
+        self._reader.failed.connect(lambda text: self._read(study, None))
+        self._reader.start()
+
+    def _read(self, study, read) -> None:
+        self._reader = None
+        if read is not None and study is self.study:
+            self._show_study(*read)
+        if self._read_again:
+            self.refresh_later()
+
+    def _show_study(self, statuses, latest, resumable) -> None:
+        self.statuses = statuses
         self.tree.clear()
         grey = QBrush(QColor("#999"))
         for subject, items in core.by_subject(self.statuses).items():
@@ -124,7 +151,11 @@ class TrainView(QWidget):
             note = f"Training uses {len(used)} recording(s) of {len(subjects)} subject(s)"
             self.data_note.setText(note + (f"; {left_out} without labels left out (greyed)." if left_out else "."))
         if self.worker is None:
-            latest = core.latest_run(self.study.runs_dir)
+            # What Resume continues comes from the runs folder (last.pt of a run that did not finish),
+            # so it survives closing the window.
+            self.resumable = resumable
+            self.resume_button.setToolTip(f"Continue {resumable.name} exactly where it stopped (its last.pt)"
+                                          if resumable else "No stopped run to continue in this study")
             if latest is not None:
                 self.curves.set_history(latest.history, latest.name)
                 self.curves_title.setText(f"Curves of the latest run, <b>{latest.name}</b> ({latest.status()})")
@@ -133,9 +164,20 @@ class TrainView(QWidget):
     # -- training -----------------------------------------------------------------------------
     def _buttons(self) -> None:
         busy = self.worker is not None
-        self.train_button.setEnabled(not busy)
+        self.train_button.setEnabled(not busy and not self.blocked)
         self.stop_button.setEnabled(busy)
-        self.resume_button.setEnabled(not busy and self.resumable is not None)
+        self.resume_button.setEnabled(not busy and not self.blocked and self.resumable is not None)
+        if busy != self._was_busy:
+            self._was_busy = busy
+            self.running_changed.emit(busy)
+
+    def set_blocked(self, why: str) -> None:
+        """``why`` Train and Resume must wait (another training runs), or "" when they may start again."""
+        self.blocked = why
+        if self.worker is None:
+            self.status.setText(why if why else ("" if self.status.text().startswith("an ablation is running")
+                                                 else self.status.text()))
+        self._buttons()
 
     def _fail(self, text: str) -> None:
         self.error.setText(text)
@@ -144,6 +186,9 @@ class TrainView(QWidget):
 
     def train(self) -> None:
         self.error.setText("")
+        if self.blocked:
+            self._fail(self.blocked)
+            return
         try:
             data = core.training_data(self.statuses, self.form.split_kind)
             label = self.form.variant.currentData() + ("-kfold" if self.form.split_kind == "kfold" else "")
@@ -162,6 +207,9 @@ class TrainView(QWidget):
         from usdemo.model.train import resume_config
 
         self.error.setText("")
+        if self.blocked:
+            self._fail(self.blocked)
+            return
         run = self.resumable
         try:
             cfg = resume_config(run / "last.pt", device=self.form.device.currentData())
@@ -232,4 +280,21 @@ class TrainView(QWidget):
         if self.worker is not None:
             self.worker.close()
             self.worker = None
+        if self._reader is not None:
+            self._reader.detach()
+            self._reader = None
         return True
+
+
+def _read_study(study):
+    """(recording statuses, the latest run, the newest stopped run's folder or None): what the view shows."""
+    runs = core.list_runs(study.runs_dir)
+    latest = next((r for r in runs if r.checkpoint is not None and r.config.get("variant") != "image"), None)
+    stopped = next((r.path for r in runs if "/" not in r.name and not r.finished and (r.path / "last.pt").is_file()),
+                   None)  # k-fold runs keep a last.pt per fold: they are started afresh, not resumed
+    return core.recording_statuses(study), latest, stopped
+
+
+def _reading(study):
+    return _read_study(study)
+    yield  # a job (usdemo.jobs) with no progress to report
