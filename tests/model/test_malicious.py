@@ -79,3 +79,22 @@ def test_bad_pretrained_file_is_refused_and_never_runs(tiny_config, tmp_path, ki
     assert "\n" not in str(info.value)
     assert not marker.exists()
     assert not (tmp_path / "run" / "best.pt").exists()  # nothing was trained on a refused start
+
+
+def test_a_hand_pickled_payload_is_refused_as_unsafe(tmp_path):
+    marker = tmp_path / "ran"
+    path = tmp_path / "evil.pt"
+    with path.open("wb") as fh:
+        pickle.dump({"format": FORMAT, "model": LeavesAMark(marker)}, fh, protocol=4)
+    with pytest.raises(CheckpointError, match="would run arbitrary code"):
+        load_checkpoint(path)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("content", [bytes(range(256)) * 8, b"hello, not a checkpoint\n", b"PK\x03\x04broken zip"])
+def test_a_garbage_file_is_called_corrupt_not_dangerous(tmp_path, content):
+    path = tmp_path / "best.pt"
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError, match="not a readable checkpoint") as info:
+        load_checkpoint(path)
+    assert "arbitrary code" not in str(info.value) and "\n" not in str(info.value)

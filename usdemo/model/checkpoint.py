@@ -54,13 +54,18 @@ def load_checkpoint(path: str | Path) -> dict:
             # before the restricted unpickler refuses it; the refusal is the message.
             warnings.filterwarnings("ignore", message="Detected pickle protocol")
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        raise CheckpointError(
-            f"{path} was refused: loading it would run arbitrary code (it pickles objects other than "
-            "tensors and plain data); only usdemo checkpoints from a trusted source load"
-        ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}); is the file complete?") from None
+    except pickle.UnpicklingError as exc:
+        if _pickles_code(path, exc):
+            raise CheckpointError(
+                f"{path} was refused: loading it would run arbitrary code (it pickles objects other than "
+                "tensors and plain data); only usdemo checkpoints from a trusted source load"
+            ) from None
+        raise CheckpointError(f"{path} is not a readable checkpoint (corrupt, or not a checkpoint at all); "
+                              "is the file complete?") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError, IndexError,
+            UnicodeDecodeError, AttributeError, TypeError) as exc:
+        raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: corrupt, or not a "
+                              "checkpoint at all); is the file complete?") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a usdemo quality-model checkpoint; train one with `usdemo train`")
     if ckpt.get("format_version", 0) > FORMAT_VERSION:
@@ -69,6 +74,27 @@ def load_checkpoint(path: str | Path) -> dict:
     if missing:
         raise CheckpointError(f"{path} is an incomplete usdemo checkpoint (missing {', '.join(missing)})")
     return ckpt
+
+
+_CODE_OPS = ("GLOBAL", "STACK_GLOBAL", "INST", "OBJ", "REDUCE", "NEWOBJ", "NEWOBJ_EX", "BUILD")
+
+
+def _pickles_code(path: Path, exc: Exception) -> bool:
+    """Did the restricted unpickler refuse ``path`` because it pickles code (unsafe), rather
+    than because it is not a pickle at all (corrupt)? A torch zip file names the global it
+    refused; any other file is read with pickletools, which parses opcodes and runs nothing."""
+    if "Unsupported global" in str(exc):
+        return True
+    if zipfile.is_zipfile(path):
+        return False
+    import pickletools
+
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(64 * 2**20)
+        return any(op.name in _CODE_OPS for op, _arg, _pos in pickletools.genops(data))
+    except Exception:  # not a pickle stream: corrupt, not dangerous
+        return False
 
 
 def model_from_checkpoint(ckpt: dict, path: str | Path = "the checkpoint") -> torch.nn.Module:

@@ -90,3 +90,21 @@ def test_a_recording_with_empty_force_and_pose_says_so_over_its_plots(qtbot, stu
     assert tab.open_recording(study.recordings_dir / "EXT-01_import.h5")  # video only: ft and imu are empty
     assert tab.plots.notice.toPlainText() == "no force or pose stream in this recording"
     tab.shutdown()
+
+
+def test_the_guide_views_plots_keep_their_units_even_empty(qtbot, study):
+    """No automatic "(x0.001)" rescaling on any plot of the Guide view: an empty plot showed one at +-400."""
+    import pyqtgraph as pg
+
+    from usdemo.gui.model.guide_view import GuideView
+
+    view = GuideView(study)
+    qtbot.addWidget(view)
+    view.resize(1280, 800)
+    view.show()
+    qtbot.waitExposed(view)
+    plots = view.findChildren(pg.PlotWidget)
+    assert len(plots) >= 5
+    for plot in plots:
+        for axis in ("left", "bottom"):
+            assert not plot.getAxis(axis).autoSIPrefix, (plot, axis)

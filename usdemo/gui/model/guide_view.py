@@ -13,7 +13,8 @@ from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import QGridLayout, QLabel, QSlider, QSplitter, QVBoxLayout, QWidget
 
 from usdemo.gui.model.guide_controls import GuideControls
-from usdemo.gui.model.guide_widgets import CandidateCloud, ForceBars, OrientationView, PaintLedger, QGauge, q_colour
+from usdemo.gui.model.guide_widgets import (CandidateCloud, ForceBars, OrientationView, PaintLedger, QGauge, plain_axes,
+                                           q_colour)
 from usdemo.gui.worker import JobWorker
 from usdemo.guide.replay import RecordingGuide, decision_view
 from usdemo.jobs import Progress
@@ -112,6 +113,7 @@ class GuideView(QWidget):
         self.image_box.addItem(self.overlay)
         self.timeline = pg.PlotWidget(title="Q along the recording (line), proposals (dots)")
         self.timeline.setBackground("w")
+        plain_axes(self.timeline)
         self.timeline.setYRange(0, 1)
         self.timeline.setMaximumHeight(170)
         self.timeline.setLabel("bottom", "frame (from 1)")
@@ -122,6 +124,7 @@ class GuideView(QWidget):
         self.timeline.addItem(self.cursor)
         self.labels_plot = pg.PlotWidget()
         self.labels_plot.setBackground("w")
+        plain_axes(self.labels_plot)
         self.labels_plot.setMaximumHeight(60)
         self.labels_plot.hideAxis("left")
         self.labels_plot.setXLink(self.timeline)

@@ -66,11 +66,19 @@ class QGauge(QWidget):
         p.end()
 
 
+def plain_axes(plot: pg.PlotWidget) -> None:
+    """Axes in the units they are labelled with: no automatic "(x0.001)" rescaling (an empty
+    plot would otherwise show one at +-400)."""
+    for axis in ("left", "bottom"):
+        plot.getAxis(axis).enableAutoSIPrefix(False)
+
+
 class OrientationView(pg.PlotWidget):
     """Roll against pitch (degrees, usdemo.quaternion's convention): an arrow from where the probe is to the proposal."""
 
     def __init__(self, parent=None):
         super().__init__(parent=parent, title="Orientation (°): now ● → proposed ▲")
+        plain_axes(self)
         self.setBackground("w")
         self.showGrid(x=True, y=True, alpha=0.3)
         self.setLabel("bottom", "roll (°)")
@@ -117,6 +125,7 @@ class ForceBars(pg.PlotWidget):
 
     def __init__(self, parent=None):
         super().__init__(parent=parent, title="Force: measured (grey), target (blue)")
+        plain_axes(self)
         self.setBackground("w")
         self.showGrid(y=True, alpha=0.3)
         self.current = pg.BarGraphItem(x=np.arange(6) - 0.18, height=np.zeros(6), width=0.34, brush=CURRENT)
@@ -142,6 +151,7 @@ class CandidateCloud(pg.PlotWidget):
 
     def __init__(self, parent=None):
         super().__init__(parent=parent, title="Candidates: turn from now (°), colour = best Q in each cell, ★ chosen")
+        plain_axes(self)
         self.setBackground("w")
         self.showGrid(x=True, y=True, alpha=0.3)
         self.setLabel("bottom", "about probe x (°)")
