@@ -275,3 +275,16 @@ def test_the_ablation_checks_before_making_anything_and_one_training_runs_at_a_t
     view.worker.stop()
     qtbot.waitUntil(lambda: view.worker is None, timeout=TIMEOUT_MS)
     assert tab.train.train_button.isEnabled()
+
+
+def test_the_train_form_names_the_objective_and_the_run_keeps_it(qtbot):
+    from usdemo.gui.model.train_form import TrainForm
+
+    form = TrainForm(["cpu"])
+    qtbot.addWidget(form)
+    assert form.objective.currentData() == "paper"  # the paper's recipe is the default
+    assert form.config(["x.h5"], "out").objective == "paper"
+    form.objective.setCurrentIndex(form.objective.findData("move"))
+    assert form.config(["x.h5"], "out").objective == "move"
+    form.variant.setCurrentIndex(form.variant.findData("image"))  # the image-only model has no branch to train
+    assert not form.objective.isEnabled() and form.config(["x.h5"], "out").objective == "paper"

@@ -19,6 +19,9 @@ from usdemo.model.config import TrainConfig
 from usdemo.model.network import BACKBONES, IMAGE_ONLY, VARIANTS
 
 SPLITS = (("subject", "held-out subject"), ("kfold", "k-fold by subject (test subjects held out per fold)"))
+OBJECTIVES = (("paper", "paper: image, pose, force -> the frame's label"),
+              ("move", "move: image and state now, a move -> the label after it"),
+              ("move-rank", "move-rank: move, and two moves of one image ranked"))
 BACKBONE_HELP = {"vgg16": "VGG-16 as in the paper (224 px; slow on a CPU)",
                  "vgg16_bn": "VGG-16 with batch norm (224 px)",
                  "small": "VGG-16's layers at 1/8 of the channels (64 px): trains on a laptop CPU"}
@@ -46,6 +49,14 @@ class TrainForm(QWidget):
             self.variant.addItem(f"{MODEL_TITLES[key]}: {MODEL_INPUTS[key]}", key)
         self.variant.setCurrentIndex(VARIANTS.index(d.variant))
         self.variant.setToolTip("S image, P probe pose, F contact force (Deng et al. 2021); Net4 is the paper's model")
+        self.objective = QComboBox()
+        for key, text in OBJECTIVES:
+            self.objective.addItem(text, key)
+        self.objective.setCurrentIndex([k for k, _ in OBJECTIVES].index(d.objective))
+        self.objective.setToolTip("What the joint model learns. paper: Deng et al.'s, the label of (S, P, F). move: "
+                                  "guidance's question, from the image and state now the label after a move within "
+                                  "the bound, learned from pairs of frames of one recording (docs/model.md, Objectives)")
+        self.variant.currentIndexChanged.connect(self._variant_changed)
         self.backbone = QComboBox()
         for key in BACKBONES:
             self.backbone.addItem(key, key)
@@ -80,6 +91,7 @@ class TrainForm(QWidget):
         form.addRow("Validation subject", self.val_subject)
         form.addRow("Folds", self.folds)
         form.addRow("Model", self.variant)
+        form.addRow("Objective", self.objective)
         form.addRow("Backbone", self.backbone)
         form.addRow("Image size", self.image_size)
         form.addRow("Warm-start epochs", self.warm)
@@ -96,6 +108,9 @@ class TrainForm(QWidget):
         box.setValue(value)
         box.setToolTip(tip)
         return box
+
+    def _variant_changed(self) -> None:
+        self.objective.setEnabled(self.variant.currentData() != IMAGE_ONLY)  # the image-only model has no branch
 
     def _split_changed(self) -> None:
         kfold = self.split.currentData() == "kfold"
@@ -135,6 +150,7 @@ class TrainForm(QWidget):
         warm = self.warm.value() if not image_only else max(1, self.warm.value() or self.epochs.value())
         return TrainConfig(
             data=data, out=out, variant=variant, backbone=self.backbone.currentData(),
+            objective="paper" if image_only else self.objective.currentData(),
             image_size=self.image_size.value(), epochs=0 if image_only else self.epochs.value(),
             warm_start_epochs=warm, lr=self.lr.value(), batch_size=self.batch.value(),
             pretrained=self.pretrained.text().strip() or None, split="subject",
