@@ -172,8 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
         "that is available, printing what each produced.",
     )
     p.add_argument("folder", nargs="?", default="usdemo-demo", help="study folder to create (default ./usdemo-demo)")
-    p.add_argument("--subjects", type=_positive(int), default=3, help="number of simulated subjects (default 3)")
-    p.add_argument("--seconds", type=_positive(float), default=20.0, help="seconds per recording (default 20)")
+    p.add_argument("--subjects", type=_positive(int), default=8,
+                   help="number of simulated subjects (default 8: the model trains on the first ones, the last two "
+                        "choose its checkpoint and test it)")
+    p.add_argument("--seconds", type=_positive(float), default=15.0, help="seconds per recording (default 15)")
+    p.add_argument("--video-fps", type=_positive(float), default=6.0,
+                   help="frame rate of the simulated recordings (default 6: more subjects rather than more frames)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(handler="usdemo.commands.demo:run")
 

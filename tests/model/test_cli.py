@@ -125,3 +125,23 @@ def test_usdemo_train_end_to_end(study, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "usdemo", "evaluate", str(tmp_path / "missing.pt"), str(study)],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "does not exist" in bad.stderr
+
+
+def test_train_takes_the_objective_and_the_demo_says_why_guidance_refuses_a_flat_model(study, tmp_path, capsys):
+    from usdemo.commands.demo import _guidance
+    from usdemo.model.checkpoint import load_checkpoint, save_checkpoint
+
+    run = tmp_path / "run"
+    assert usdemo("train", study, "--out", run, "--objective", "move", "--epochs", "1", "--warm-start-epochs", "0",
+                  "--val-subject", "s1", "--device", "cpu", "--class-weight", "balanced", "--patience", "3", *TINY) == 0
+    saved = json.loads((run / "config.json").read_text())
+    assert (saved["objective"], saved["class_weight"], saved["patience"]) == ("move", "balanced", 3)
+    ckpt = load_checkpoint(run / "best.pt")
+    assert ckpt["architecture"]["objective"] == "move"
+    capsys.readouterr()
+    # a model whose Q does not depend on (P, F): the demo's guidance stage says so in plain words and goes on
+    ckpt["sensitivity"] = {**ckpt["sensitivity"], "sensitivity": 1e-4 * ckpt["sensitivity"]["spread"]}
+    save_checkpoint(run / "best.pt", {k: v for k, v in ckpt.items() if k not in ("format", "format_version")})
+    _guidance(run / "best.pt", str(study / "s1.h5"), 1)
+    out = capsys.readouterr().out
+    assert "guidance refuses this model" in out and "barely depends on pose and force" in out

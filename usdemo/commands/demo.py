@@ -3,7 +3,9 @@
 Each stage runs the same command a user would type, so the demo is also a tour of the
 CLI: record through the simulated devices, simulate a small study from the phantom,
 label it with three simulated sonographers, merge the labels, measure agreement, and,
-when the model is installed, train and evaluate it.
+when the model is installed, train it, evaluate it on a subject it never saw and guide
+on that subject (a proposal, a short closed loop against staying), or say why guidance
+refuses the model.
 """
 
 from __future__ import annotations
@@ -28,6 +30,25 @@ def _run(argv: list[str]) -> None:
         raise ConfigError(f"demo stage `usdemo {' '.join(argv)}` failed (exit {code}); see the message above")
 
 
+def _guidance(checkpoint: Path, held_out: str, subject: int) -> None:
+    """Stage 5: a proposal on a frame of the held-out recording and a short closed loop against
+    `stay` on the held-out phantom subject; or, where guidance refuses the model, why."""
+    from usdemo.guide.scoring import check_model_for_guidance
+    from usdemo.model.checkpoint import load_checkpoint
+
+    _stage(f"5. Guidance: a proposal on a frame of SIM-{subject:02d}, then a short closed loop against `stay`")
+    try:
+        check_model_for_guidance(load_checkpoint(checkpoint), checkpoint)
+    except ConfigError as exc:
+        print(f"guidance refuses this model: {exc}", flush=True)
+        print("(its Q does not yet depend on the probe's pose and force, so every candidate would score the same; "
+              "see docs/model.md, The pose/force branch)", flush=True)
+        return
+    _run(["guide", str(checkpoint), held_out, "--frames", "10:11", "--sampler", "cem"])
+    _run(["guide-eval", str(checkpoint), "--subjects", str(subject), "--starts", "6", "--steps", "4",
+          "--sampler", "cem:200"])
+
+
 def run(args) -> int:
     from usdemo.study import Study
 
@@ -48,7 +69,7 @@ def run(args) -> int:
     for k in range(1, args.subjects + 1):
         path = study.recordings_dir / f"SIM-{k:02d}_demo.h5"
         _run(["simulate", str(path), "--subject", str(k), "--seconds", str(args.seconds), "--seed", str(args.seed + k),
-              "--size", "224x224"])
+              "--size", "224x224", "--video-fps", str(args.video_fps)])
         recs.append(str(path))
 
     _stage("3. Three simulated sonographers label every frame; merge by vote; agreement")
@@ -57,13 +78,16 @@ def run(args) -> int:
     _run(["labels", "merge", *recs, "--study", str(study.root)])
     _run(["labels", "report", *recs, "--study", str(study.root), "--max-disagreements", "5"])
 
-    if importlib.util.find_spec("usdemo.model.train") is not None and args.subjects >= 2:
-        _stage("4. Train the quality model (small CPU preset) with one subject held out, then evaluate")
+    if importlib.util.find_spec("usdemo.model.train") is not None and args.subjects >= 3:
+        held, val = f"SIM-{args.subjects:02d}", f"SIM-{args.subjects - 1:02d}"
+        _stage(f"4. Train the quality model (small CPU preset) on the others; {val} chooses the checkpoint, "
+               f"{held} is held out; then evaluate on {held}, which training never saw")
         run_dir = study.runs_dir / "demo-net4"
-        val = f"SIM-{args.subjects:02d}"
-        _run(["train", *recs, "--out", str(run_dir), "--variant", "net4", "--backbone", "small", "--epochs", "2",
-              "--val-subject", val])
+        _run(["train", *recs[:-1], "--out", str(run_dir), "--variant", "net4", "--backbone", "small",
+              "--image-size", "32", "--lr", "0.005", "--warm-start-epochs", "4", "--epochs", "6",
+              "--class-weight", "balanced", "--val-subject", val])
         _run(["evaluate", str(run_dir / "best.pt"), recs[-1]])
+        _guidance(run_dir / "best.pt", recs[-1], args.subjects)
 
     print(f"\nusdemo demo: done in {time.monotonic() - t_start:.0f} s. The study is in {study.root};"
           f" open it with `usdemo gui --study {study.root}`.")
