@@ -104,6 +104,7 @@ def parse(argv=None):
     ap.add_argument("--seeds", type=int, default=3, help="training runs per fold")
     ap.add_argument("--lr", type=float, default=1e-2, help="SGD learning rate (the batch-norm CPU preset trains at 1e-2)")
     ap.add_argument("--image-size", type=int, default=32, help="model input size")
+    ap.add_argument("--backbone", default="small", help="image encoder preset (small, medium: the CPU presets)")
     ap.add_argument("--epochs", type=int, default=3, help="epochs every model trains after the warm start")
     ap.add_argument("--warm-start-epochs", type=int, default=3)
     ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net3", "net4"])
@@ -136,7 +137,7 @@ def simulation_arguments(args) -> dict:
 
 
 def train_config(args, folder: Path, out: Path) -> TrainConfig:
-    return TrainConfig(data=[str(folder)], out=str(out), backbone="small", image_size=args.image_size, epochs=args.epochs,
+    return TrainConfig(data=[str(folder)], out=str(out), backbone=args.backbone, image_size=args.image_size, epochs=args.epochs,
                        warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=args.lr, labels="merged",
                        tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu",
                        branch_lr_scale=args.branch_lr_scale, branch_init=args.branch_init)
@@ -148,6 +149,8 @@ def ablation_folder(args, sim_args: dict) -> Path:
     key = {"sim": sim_args, "phantom": phantom_version(), "folds": args.folds, "seeds": args.seeds, "lr": args.lr,
            "image_size": args.image_size, "epochs": args.epochs, "warm": args.warm_start_epochs,
            "variants": sorted(args.variants), "random": args.random_split}
+    if args.backbone != "small":  # the small preset keeps the key it had before the choice existed
+        key["backbone"] = args.backbone
     if (args.branch_lr_scale, args.branch_init) != (1.0, 0.0):
         # the scheme before the branch had its own rate keeps the key it had then, so its folders are found
         key["branch"] = [args.branch_lr_scale, args.branch_init]

@@ -24,7 +24,7 @@ VARIANT_CHOICES = ("net1", "net2", "net3", "net4")
 OBJECTIVE_CHOICES = ("paper", "move", "move-rank")
 # the ablation also trains a variant with another objective, named variant-objective (net4-move)
 ABLATION_CHOICES = VARIANT_CHOICES + tuple(f"{v}-{o}" for o in OBJECTIVE_CHOICES[1:] for v in VARIANT_CHOICES)
-BACKBONE_CHOICES = ("vgg16", "vgg16_bn", "small")
+BACKBONE_CHOICES = ("vgg16", "vgg16_bn", "small", "medium")
 
 
 def _number(kind, minimum):
@@ -46,7 +46,7 @@ def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> Non
                    help="the pose/force MLP and the head train at lr * X (default 10; 1 is one rate for all)")
     p.add_argument("--branch-init", type=_number(float, 0.0), metavar="X",
                    help="the head's pose/force columns start at X * their default init (default 0.1; 0: zeros)")
-    p.add_argument("--backbone", choices=BACKBONE_CHOICES, help="image encoder (default vgg16; 'small' for a CPU)")
+    p.add_argument("--backbone", choices=BACKBONE_CHOICES, help="image encoder (default vgg16; 'small' for a CPU, 'medium' twice its channels)")
     p.add_argument("--image-size", type=_number(int, 32), metavar="N", help="input size, a multiple of 32 (default: the backbone's, 224 or 64)")
     p.add_argument("--pretrained", metavar="PATH", help="torchvision VGG weights file (vgg16-397923af.pth); never downloaded")
     p.add_argument("--device", metavar="D", help="auto (default), cpu, cuda, cuda:N or mps")

@@ -78,6 +78,8 @@ BACKBONES = {
     # Same 13 convolutions and 5 pools, 1/8 of the channels, 64x64 input: trains from
     # scratch on a laptop CPU (batch norm because there are no ImageNet weights for it).
     "small": Backbone("small", 8, True, 64, 2),
+    # Twice the small preset's channels (1/4 of VGG-16's): the wider CPU network of the capacity curve.
+    "medium": Backbone("medium", 4, True, 64, 2),
 }
 
 

@@ -24,7 +24,8 @@ OBJECTIVES = (("paper", "paper: image, pose, force -> the frame's label"),
               ("move-rank", "move-rank: move, and two moves of one image ranked"))
 BACKBONE_HELP = {"vgg16": "VGG-16 as in the paper (224 px; slow on a CPU)",
                  "vgg16_bn": "VGG-16 with batch norm (224 px)",
-                 "small": "VGG-16's layers at 1/8 of the channels (64 px): trains on a laptop CPU"}
+                 "small": "VGG-16's layers at 1/8 of the channels (64 px): trains on a laptop CPU",
+                 "medium": "VGG-16's layers at 1/4 of the channels (64 px): twice the small preset's width"}
 
 
 class TrainForm(QWidget):
