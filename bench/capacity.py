@@ -88,7 +88,7 @@ def point_figures(results: dict, guidance: dict, folds: int, seeds: int) -> dict
         "sensitivity_ratio": {"median": float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else None,
                               "at_least_a_third": int(np.sum(ratios >= 1 / 3)), "runs": int(len(ratios))},
         "spearman_cem_median": spearman,
-        "cem_success": {"rate": cem.get("success_rate"), "ci95": cem.get("success_ci"),
+        "cem_success": {"rate": cem.get("success_rate"), "ci95": (cem.get("reachable") or {}).get("ci95"),
                         "reachable": (cem.get("counts") or {}).get("reachable")},
         "train_minutes_per_fold": round(seconds / 60.0 / max(1, folds * seeds), 2),
     }
@@ -146,7 +146,8 @@ def table(doc: dict) -> str:
         lines.append(f"| {point} | {_pct(b['mean'])} ({_pct(lo)} to {_pct(hi)}) | {f['look_ok_auc']:.3f} | "
                      f"{s['median']:.3f}; {s['at_least_a_third']} of {s['runs']} | "
                      f"{'n/a' if f['spearman_cem_median'] is None else format(f['spearman_cem_median'], '.2f')} | "
-                     f"{_pct(c['rate'])} % of {c['reachable']} | {f['train_minutes_per_fold']:.2f} |")
+                     f"{_pct(c['rate'])} % [{_pct((c['ci95'] or [None])[0])}, {_pct((c['ci95'] or [None, None])[1])}] "
+                     f"of {c['reachable']} | {f['train_minutes_per_fold']:.2f} |")
     return "\n".join(lines)
 
 
