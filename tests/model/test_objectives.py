@@ -182,3 +182,43 @@ def test_early_stopping_stops_on_a_plateau(tiny_config, monkeypatch):
     assert result.best_epoch == 1
     rows = (json.loads(json.dumps(result.last_metrics)))
     assert rows["epoch"] == 3
+
+
+class _ByForce(torch.nn.Module):
+    """A stand-in model whose log-odds is ``sign`` x Fz of the candidate (no image, no state)."""
+
+    variant = "net4"
+
+    def __init__(self, sign: float):
+        super().__init__()
+        self.sign = sign
+
+    def forward(self, image, pose, wrench, pose_now=None, wrench_now=None):
+        z = self.sign * wrench[:, 2]
+        return torch.stack([torch.zeros_like(z), z], dim=1)
+
+
+def test_pair_ranking_counts_two_moves_of_one_image_ranked_as_their_labels(study):
+    from usdemo.model.engine import StepSettings
+    from usdemo.model.train import pair_ranking, prepare_data
+
+    data = run_to_end(prepare_data(TrainConfig(data=[str(study)], backbone="small", image_size=32)))
+    frames = data.frames
+    # labels that a move's Fz decides: good above the median force
+    frames.label = (frames.wrench[:, 2] > np.median(frames.wrench[:, 2])).astype(np.int64)
+    settings = StepSettings.for_device(torch.device("cpu"), amp=False, augment=False)
+    rows = np.arange(len(frames))
+    right = pair_ranking(_ByForce(1.0), data, rows, settings, seed=0)
+    wrong = pair_ranking(_ByForce(-1.0), data, rows, settings, seed=0)
+    flat = pair_ranking(_ByForce(0.0), data, rows, settings, seed=0)
+    assert right == 1.0 and wrong == 0.0 and flat == 0.5
+
+
+def test_select_ranking_chooses_on_the_ranking_first():
+    from usdemo.model.train import _better
+
+    best = {"val_balanced_accuracy": 0.8, "val_loss": 0.4, "val_ranking": 0.55}
+    ranks_better = {"val_balanced_accuracy": 0.7, "val_loss": 0.5, "val_ranking": 0.7}
+    assert _better(ranks_better, best, "ranking") and not _better(ranks_better, best)
+    with pytest.raises(ConfigError, match="select"):
+        TrainConfig(select="auc").validated()

@@ -57,6 +57,9 @@ def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> Non
     p.add_argument("--threads", type=_number(int, 1), metavar="N", help="CPU threads per process")
     p.add_argument("--class-weight", choices=("none", "balanced"),
                    help="balanced: weigh each class by the inverse of its share of the training frames (default none)")
+    p.add_argument("--select", choices=("balanced_accuracy", "ranking"),
+                   help="what chooses best.pt on validation: balanced accuracy (default), or ranking: how often two "
+                        "moves from one image are ranked as their labels are")
     p.add_argument("--patience", type=_number(int, 1), metavar="N",
                    help="early stopping: end training after N epochs without a better validation (default: off)")
 
@@ -114,7 +117,7 @@ _FIELDS = {
     "lr": "lr", "branch_lr_scale": "branch_lr_scale", "branch_init": "branch_init", "backbone": "backbone", "image_size": "image_size", "pretrained": "pretrained", "device": "device",
     "labels": "labels", "seed": "seed", "workers": "num_workers", "cache": "cache", "threads": "threads",
     "val_subject": "val_subject", "split": "split", "keep_epochs": "keep_epochs", "objective": "objective",
-    "patience": "patience", "class_weight": "class_weight",
+    "patience": "patience", "class_weight": "class_weight", "select": "select",
 }
 
 

@@ -60,6 +60,9 @@ class TrainConfig:
     tensorboard: bool = True  # when the tensorboard package is installed
     resume: str | None = None
     max_steps: int | None = None  # per epoch; for smoke tests and benchmarks
+    # which validation figure chooses best.pt: "balanced_accuracy" (then the loss), or "ranking": how often two
+    # moves from one image are ranked as their labels are (usdemo.model.train.pair_ranking), then balanced accuracy
+    select: str = "balanced_accuracy"
     patience: int | None = None  # early stopping: end the last stage after this many epochs without a better validation
 
     @property
@@ -84,6 +87,8 @@ class TrainConfig:
         if self.objective in MOVE_INPUTS and self.force_reference:
             raise ConfigError(f"objective {self.objective} scores moves of the 6-axis wrench: it takes no force reference "
                               "(drop --force-reference)")
+        if self.select not in ("balanced_accuracy", "ranking"):
+            raise ConfigError(f"select must be balanced_accuracy or ranking, not {self.select!r}")
         if self.class_weight not in ("none", "balanced"):
             raise ConfigError(f"class_weight must be none or balanced, not {self.class_weight!r}")
         if self.split not in SPLITS:

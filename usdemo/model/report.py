@@ -18,8 +18,9 @@ def epoch_line(event) -> str:
     m = event.metrics
     return (f"{event.stage:>5} epoch {event.epoch}/{event.epochs}: loss {fmt(m.get('train_loss'))}, "
             f"train acc {fmt(m.get('train_accuracy'))}, val acc {fmt(m.get('val_accuracy'))}, "
-            f"balanced {fmt(m.get('val_balanced_accuracy'))}, ROC-AUC {fmt(m.get('val_roc_auc'))} "
-            f"({m.get('samples_per_s', 0):.0f} samples/s)")
+            f"balanced {fmt(m.get('val_balanced_accuracy'))}, ROC-AUC {fmt(m.get('val_roc_auc'))}"
+            + (f", move ranking {fmt(m['val_ranking'])}" if m.get("val_ranking") is not None else "")
+            + f" ({m.get('samples_per_s', 0):.0f} samples/s)")
 
 
 def training_summary(result) -> list[str]:

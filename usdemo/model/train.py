@@ -219,9 +219,16 @@ def _build_stage_model(cfg, stage, variant, stage_index, norm, warm_state, devic
     return model
 
 
-def _better(metrics: dict, best: dict | None) -> bool:
+SELECT = {"balanced_accuracy": "val_balanced_accuracy", "ranking": "val_ranking"}
+
+
+def _better(metrics: dict, best: dict | None, select: str = "balanced_accuracy") -> bool:
     if best is None:
         return True
+    key = SELECT[select]
+    a, b = metrics.get(key, math.nan), best.get(key, math.nan)
+    if select != "balanced_accuracy" and not (math.isnan(a) or math.isnan(b)) and a != b:
+        return a > b
     a, b = metrics.get("val_balanced_accuracy", math.nan), best.get("val_balanced_accuracy", math.nan)
     if math.isnan(a) or math.isnan(b):
         return True  # no validation: the newest epoch is the best we know
@@ -266,6 +273,37 @@ def _validate(model, data: PreparedData, split: Split, settings, ctx, cfg, stop,
     m = classification_metrics(labels, p_good)
     m["loss"] = m.pop("log_loss")
     return {"val_" + k: v for k, v in m.items() if isinstance(v, float)}, (rows, p_good)
+
+
+@torch.no_grad()
+def pair_ranking(model, data: PreparedData, rows, settings, seed: int, batch: int = 64) -> float:
+    """How often the model ranks two moves from one image the way their labels do.
+
+    For every anchor frame of ``rows`` two partners within the guidance bound are drawn
+    from its recording (usdemo.model.pairs, no stays); where one leads to a good frame and
+    the other to a bad one, the pair counts as ranked when the good one's log-odds is the
+    higher (ties count half). Demonstrations only: no phantom truth. Returns the share of
+    ranked pairs (0.5: the model cannot tell the moves apart), NaN without such pairs.
+    """
+    if len(rows) == 0 or getattr(model, "variant", None) == IMAGE_ONLY:
+        return math.nan
+    model.eval()
+    ds = data.pairs(rows, seed, stay=0.0, ranked=True)
+    ranked = counted = 0.0
+    for start in range(0, len(ds), batch):
+        s, p, f, y, _a, p0, f0 = ds.__getitems__(np.arange(start, min(len(ds), start + batch)))
+        s = settings.images(s)
+        p, f, p0, f0 = (t.to(settings.device) for t in (p, f, p0, f0))
+        with settings.autocast():
+            logits = model(s, p, f, p0, f0).float()  # a paper model ignores the state now
+        z = logits[:, 1] - logits[:, 0]
+        half = len(z) // 2
+        ya, yb = y[:half].to(z.device), y[half:].to(z.device)
+        differ = ya != yb
+        d = torch.where(ya > yb, 1.0, -1.0) * (z[:half] - z[half:])
+        ranked += float(((d > 0).float() + 0.5 * (d == 0).float())[differ].sum())
+        counted += float(differ.sum())
+    return ranked / counted if counted else math.nan
 
 
 class _RunFolder:
@@ -394,6 +432,8 @@ def _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers,
     val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers, val_set)
     if not val:
         return None
+    if variant != IMAGE_ONLY:
+        val["val_ranking"] = pair_ranking(model, data, split.val, settings, cfg.seed + 2)
     row = {"global_epoch": global_epoch, "stage": stage, "epoch": 0, "train_loss": math.nan,
            "train_accuracy": float(train_accuracy), "lr": optimizer.param_groups[0]["lr"], "seconds": 0.0, "samples_per_s": math.nan,
            **val}
@@ -504,12 +544,14 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                                    message="stopped; the unfinished epoch was discarded")
                     return result
                 val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers, stage_val)
+                if val and variant != IMAGE_ONLY:
+                    val["val_ranking"] = pair_ranking(model, data, split.val, settings, cfg.seed + 2)
                 global_epoch += 1
                 last_row = {"global_epoch": global_epoch, "stage": stage, "epoch": epoch + 1,
                             "train_loss": summary["loss"], "train_accuracy": summary["accuracy"],
                             "train_samples": summary["samples"], "lr": optimizer.param_groups[0]["lr"],
                             "seconds": summary["seconds"], "samples_per_s": summary["samples_per_s"], **val}
-                is_best = si == len(stages) - 1 and _better(last_row, best)
+                is_best = si == len(stages) - 1 and _better(last_row, best, cfg.select)
                 since_best = 0 if is_best else since_best + 1
                 if is_best:
                     best = dict(last_row)
