@@ -105,6 +105,9 @@ def parse(argv=None):
     ap.add_argument("--lr", type=float, default=1e-2, help="SGD learning rate (the batch-norm CPU preset trains at 1e-2)")
     ap.add_argument("--image-size", type=int, default=32, help="model input size")
     ap.add_argument("--backbone", default="small", help="image encoder preset (small, medium: the CPU presets)")
+    ap.add_argument("--select", default="balanced_accuracy", choices=("balanced_accuracy", "ranking"),
+                    help="what chooses each model's checkpoint on validation (TrainConfig.select)")
+    ap.add_argument("--patience", type=int, default=None, help="early stopping after N epochs without a better validation")
     ap.add_argument("--epochs", type=int, default=3, help="epochs every model trains after the warm start")
     ap.add_argument("--warm-start-epochs", type=int, default=3)
     ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net3", "net4"])
@@ -140,7 +143,8 @@ def train_config(args, folder: Path, out: Path) -> TrainConfig:
     return TrainConfig(data=[str(folder)], out=str(out), backbone=args.backbone, image_size=args.image_size, epochs=args.epochs,
                        warm_start_epochs=args.warm_start_epochs, batch_size=20, lr=args.lr, labels="merged",
                        tensorboard=False, keep_epochs=1, threads=args.threads, seed=args.seed, device="cpu",
-                       branch_lr_scale=args.branch_lr_scale, branch_init=args.branch_init)
+                       branch_lr_scale=args.branch_lr_scale, branch_init=args.branch_init, select=args.select,
+                       patience=args.patience)
 
 
 def ablation_folder(args, sim_args: dict) -> Path:
@@ -151,6 +155,8 @@ def ablation_folder(args, sim_args: dict) -> Path:
            "variants": sorted(args.variants), "random": args.random_split}
     if args.backbone != "small":  # the small preset keeps the key it had before the choice existed
         key["backbone"] = args.backbone
+    if args.select != "balanced_accuracy" or args.patience:  # as must the other choices' defaults
+        key["select"] = [args.select, args.patience]
     if (args.branch_lr_scale, args.branch_init) != (1.0, 0.0):
         # the scheme before the branch had its own rate keeps the key it had then, so its folders are found
         key["branch"] = [args.branch_lr_scale, args.branch_init]
@@ -318,6 +324,7 @@ def main(argv=None) -> int:
                      "val_share_of_training_subjects": 0.2,
                      "checkpoint": "best validation balanced accuracy, the warm start (epoch 0) among the candidates",
                      "branch_lr_scale": args.branch_lr_scale, "branch_init": args.branch_init,
+                     "select": args.select, "patience": args.patience,
                      "model_seconds_sum": round(trained_s, 1)},
         "subjects": study_facts(folder),
         "rows": result.rows,

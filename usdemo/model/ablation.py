@@ -275,7 +275,7 @@ def ablate(base: TrainConfig, runs: int | None = None, variants=VARIANTS, stop=N
 # Settings an ablation cannot change halfway (resume refuses them).
 _SAME_TO_RESUME = ("backbone", "image_size", "epochs", "warm_start_epochs", "batch_size", "lr", "momentum",
                    "weight_decay", "dropout", "labels", "seed", "augment", "pretrained", "branch_lr_scale", "branch_init",
-                   "stay_fraction", "rank_weight", "select", "class_weight")
+                   "stay_fraction", "rank_weight", "select", "class_weight", "patience")
 
 
 def _model(cfg: TrainConfig, stop, prepared, tag: str, run, seed_index: int, seed: int, split, name: str,
