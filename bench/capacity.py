@@ -55,6 +55,7 @@ def parse(argv=None):
                     help="folder for each point's results and guidance JSON")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "capacity.json")
     ap.add_argument("--doc", type=Path, default=None, help="also write this Markdown page from the JSON")
+    ap.add_argument("--doc-only", action="store_true", help="write --doc from the existing --json and stop")
     return ap.parse_args(argv)
 
 
@@ -96,6 +97,11 @@ def point_figures(results: dict, guidance: dict, folds: int, seeds: int) -> dict
 
 def main(argv=None) -> int:
     args = parse(argv)
+    if args.doc_only:
+        if not args.doc:
+            raise SystemExit("--doc-only needs --doc PAGE.md")
+        args.doc.write_text(page(json.loads(args.json.read_text()), args.json))
+        return 0
     sys.path.insert(0, str(BENCH))
     import results as results_script
 
@@ -161,7 +167,9 @@ def page(doc: dict, source: Path) -> str:
         "Balanced accuracy is against the merged votes, the mean of the 24 held-out subjects with its t interval; "
         "look-ok AUC and the closed loop as in [results.md](results.md) and [guidance.md](guidance.md).", "",
         table(doc), "",
-        f"Time: {doc['elapsed_min']} min for the whole curve on this machine.", ""])
+        "The last column is the models' own training time (the warm start, image-only and Net4), over folds x seeds, "
+        "on this 2-core machine with other work beside it. "
+        f"This run of the script took {doc['elapsed_min']} min (models and folds already in the cache are read back).", ""])
 
 
 if __name__ == "__main__":
