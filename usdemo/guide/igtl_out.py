@@ -85,17 +85,19 @@ class ProposalSender:
                 self._clients.append(conn)
 
     def messages(self, decision) -> list:
-        p = decision.proposed
-        d = decision.to_dict()
-        text = json.dumps({"q": round(float(p.q), 6), "q_current": round(float(decision.current.q), 6),
-                           "wrench": [round(float(v), 6) for v in p.wrench], "accepted": bool(decision.accepted),
-                           "sampler": decision.sampler, "advice": d["advice"], "why": d["why"], "turn": d["turn"],
+        """The two messages of one proposal: ``decision`` is a Decision or its JSON (``Decision.to_dict``, as the
+        window's live guidance process returns it)."""
+        d = decision if isinstance(decision, dict) else decision.to_dict()
+        p = d["proposed"]
+        text = json.dumps({"q": round(float(p["q"]), 6), "q_current": round(float(d["current"]["q"]), 6),
+                           "wrench": [round(float(v), 6) for v in p["wrench"]], "accepted": bool(d["accepted"]),
+                           "sampler": d["sampler"], "advice": d["advice"], "why": d["why"], "turn": d["turn"],
                            "margin": d["margin"]})
-        return [self._pyigtl.TransformMessage(transform_matrix(p.quat_wxyz), device_name=TRANSFORM_DEVICE),
+        return [self._pyigtl.TransformMessage(transform_matrix(p["quat_wxyz"]), device_name=TRANSFORM_DEVICE),
                 self._pyigtl.StringMessage(text, device_name=STRING_DEVICE)]
 
     def send(self, decision) -> int:
-        """Send one proposal to every client; returns how many clients got it."""
+        """Send one proposal (a Decision or its JSON) to every client; returns how many clients got it."""
         payload = b"".join(m.pack() for m in self.messages(decision))
         delivered = 0
         with self._lock:

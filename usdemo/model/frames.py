@@ -26,10 +26,16 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
     (stretched, not cropped): image quality depends on what is at the sector's edges too."""
     out = np.empty((len(frames), 3, size, size), dtype=np.uint8)
     for i, frame in enumerate(frames):
-        if frame.shape[0] != size or frame.shape[1] != size:
-            frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
-        out[i] = frame.transpose(2, 0, 1)
+        out[i] = resize_frame(frame, size).transpose(2, 0, 1)
     return out
+
+
+def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
+    """One (H,W,3) uint8 RGB frame -> (size,size,3), as :func:`resize_frames` resizes it (unchanged when
+    already that size): what the live guidance process is sent, so it receives kilobytes, not a full frame."""
+    if frame.shape[0] != size or frame.shape[1] != size:
+        frame = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+    return frame
 
 
 def read_sorted_frames(rec, indices: np.ndarray) -> np.ndarray:
