@@ -8,7 +8,8 @@ usdemo.quaternion, the turn in degrees split into tilt and twist about the beam,
 proposal in words, the margin, the wrench Fz first, the candidate cloud as orientation
 offsets). The live loop on an acquisition that is already running (the
 Acquire tab's) is :func:`usdemo.guide.live.guide_acquisition`, the one the command line
-runs too.
+runs; the window runs it with the decisions made in a process of their own
+(:func:`usdemo.guide.decider.guide_in_process`).
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """Live guidance with the window alive: the cloud drawn within a budget, one decision in every panel, a burst of
-decisions drawn once, the OpenIGTLink switch live while guidance runs (pytest-qt, offscreen)."""
+decisions drawn once, the OpenIGTLink switch live while guidance runs, the decisions made in a process of their own
+that ends with the view and says in one line why it could not start or stopped (pytest-qt, offscreen)."""
 
 import statistics
 import time
@@ -107,3 +108,97 @@ def test_the_openigtlink_switch_works_while_live_guidance_runs(qtbot, study, mak
     assert view.live_result.sent >= 1 and view.live_result.count >= 2
     assert view.live_result.decisions == []  # counted, not kept
     assert c.port.isEnabled()
+
+
+# -- the guidance process ------------------------------------------------------------------------
+
+
+def _guide_view(qtbot, study, make_tab):
+    acquire = make_tab()
+    view = GuideView(study, acquire.session)
+    qtbot.addWidget(view)
+    view.resize(1280, 800)
+    view.show()
+    qtbot.waitExposed(view)
+    return view
+
+
+def _children():
+    import multiprocessing
+
+    return {p.pid for p in multiprocessing.active_children()}
+
+
+def test_live_decisions_are_made_in_a_process_of_their_own_and_cost_this_one_little(qtbot, study, make_tab,
+                                                                                  monkeypatch):
+    import os
+
+    from usdemo.guide.decision import Guide
+
+    made_here = []
+    real = Guide.decide
+    monkeypatch.setattr(Guide, "decide", lambda self, *a, **k: made_here.append(1) or real(self, *a, **k))
+    view = _guide_view(qtbot, study, make_tab)
+    drawing = []  # the GUI thread's CPU per decision drawn (this thread's clock: the scheduler does not enter it)
+    draw = view.show_decision
+
+    def timed_draw(*args, **kwargs):
+        t0 = time.thread_time()
+        draw(*args, **kwargs)
+        drawing.append(time.thread_time() - t0)
+
+    monkeypatch.setattr(view, "show_decision", timed_draw)
+    view.controls.live.setChecked(True)  # N = 1000, the paper's
+    qtbot.waitUntil(lambda: view.live_count >= 3, timeout=TIMEOUT_MS)
+    decider, relay = view.decider, view.worker._thread
+    assert decider.pid in _children() and decider.pid != os.getpid()
+    assert view.threads == decider.threads >= 1
+    # The relay thread of this process only waits on the pipe: its CPU per decision is small beside the decision's.
+    clock = time.pthread_getcpuclockid(relay.ident)
+    cpu0, count0 = time.clock_gettime(clock), view.live_count
+    qtbot.waitUntil(lambda: view.live_count >= count0 + 10 and len(drawing) >= 5, timeout=TIMEOUT_MS)
+    relay_ms = 1e3 * (time.clock_gettime(clock) - cpu0) / (view.live_count - count0)
+    assert made_here == []  # no decision was made in the window's process
+    shown = view.shown
+    assert shown is not None and shown["n"] == 1000 and shown["cloud"]["index"].shape == (48, 48)
+    assert relay_ms < 15, f"{relay_ms:.1f} ms of relay-thread CPU per decision"
+    assert statistics.median(drawing) < 0.025, f"{1e3 * statistics.median(drawing):.1f} ms of GUI-thread CPU a draw"
+    view.controls.live.setChecked(False)
+    qtbot.waitUntil(lambda: view.worker is None, timeout=TIMEOUT_MS)
+    assert decider.closed and decider.pid not in _children()
+    assert view.decider is None and view.live_result.count >= 13
+
+
+def test_closing_the_view_during_live_guidance_leaves_no_process(qtbot, study, make_tab):
+    view = _guide_view(qtbot, study, make_tab)
+    view.controls.n.setValue(100)
+    view.controls.live.setChecked(True)
+    qtbot.waitUntil(lambda: view.live_count >= 1, timeout=TIMEOUT_MS)
+    pid = view.decider.pid
+    assert pid in _children()
+    assert view.shutdown()  # what the window does on close
+    assert pid not in _children()
+    assert view.decider is None and view.worker is None
+
+
+def test_a_model_that_cannot_load_says_so_in_one_line(qtbot, study, make_tab):
+    view = _guide_view(qtbot, study, make_tab)
+    view.runs[0].checkpoint.write_bytes(b"this is not a checkpoint" * 20)
+    view.controls.live.setChecked(True)
+    qtbot.waitUntil(lambda: not view.controls.live.isChecked(), timeout=TIMEOUT_MS)
+    line = view.notice.text()
+    assert "\n" not in line and "best.pt" in line and "corrupt" in line, line
+    assert view.worker is None and view.decider is None and not _children()
+    assert "live guidance" not in view.rig_session.needed_by  # the rig is given back
+
+
+def test_a_guidance_process_that_dies_says_so_in_one_line(qtbot, study, make_tab):
+    view = _guide_view(qtbot, study, make_tab)
+    view.controls.n.setValue(100)
+    view.controls.live.setChecked(True)
+    qtbot.waitUntil(lambda: view.live_count >= 1, timeout=TIMEOUT_MS)
+    view.decider.process.kill()
+    qtbot.waitUntil(lambda: not view.controls.live.isChecked(), timeout=TIMEOUT_MS)
+    line = view.notice.text()
+    assert line.startswith("the guidance process stopped unexpectedly (killed by signal 9)") and "\n" not in line, line
+    assert view.worker is None and not _children()

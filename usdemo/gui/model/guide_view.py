@@ -48,18 +48,6 @@ def _decide_job(guide: RecordingGuide, frame: int):
     return result
 
 
-def _with_views(job):
-    """A live job whose step records carry (image, decision_view) as detail: what the view draws, made in the job's thread."""
-    while True:
-        try:
-            record = next(job)
-        except StopIteration as end:
-            return end.value
-        if record.kind == "step" and record.result is not None:
-            record.detail = (record.detail, decision_view(record.result))
-        yield record
-
-
 class GuideView(QWidget):
     message = Signal(str, str)
 
@@ -80,6 +68,8 @@ class GuideView(QWidget):
         self.live_result = None
         self.latest = None  # live: the newest decision not drawn yet, (decision, image, view)
         self.switch = None  # live: the OpenIGTLink output (usdemo.guide.igtl_out.SenderSwitch)
+        self.decider = None  # live: the guidance process (usdemo.guide.decider.Decider)
+        self.threads = None  # live: torch's intra-op threads in the guidance process
         self.shown_id = 0  # counts decisions drawn; every panel is drawn from the same one
         self.renders, self.skipped = 0, 0
         self.last_render = 0.0
@@ -271,6 +261,7 @@ class GuideView(QWidget):
         self.worker = None
         self.render_timer.stop()
         self.switch = None
+        self.decider = None  # the live job closed its process on the way out
         self.controls.port.setEnabled(True)
         self._release_rig()
         self.notice.setText(text)
@@ -365,8 +356,12 @@ class GuideView(QWidget):
             self.rig_session.set_needed(False, "after live guidance; they start again on the Acquire tab", by=LIVE_GUIDANCE)
 
     def _start_live(self) -> None:
+        """Live decisions are made in a process of their own (usdemo.guide.decider): in a thread of this one,
+        their GIL-holding Python (sampling, Rotation, the accept rule) kept the GUI thread waiting. A thread
+        here only relays: it hands the process the newest frame, sends each proposal over OpenIGTLink and
+        leaves the newest answer for the render timer."""
+        from usdemo.guide.decider import Decider, guide_in_process
         from usdemo.guide.igtl_out import SenderSwitch
-        from usdemo.guide.threads import apply_thread_policy
 
         session = self.rig_session
         self._stop_worker()
@@ -382,18 +377,15 @@ class GuideView(QWidget):
         self.labels_strip.clear()
         self.labels_title.setText("Live: no labels yet (the timeline counts decisions)")
         self.timeline.setTitle("Q of each live decision")
-        self.threads = apply_thread_policy(rig_running=True)  # torch's threads are the process's: set here, once
         switch = self.switch = SenderSwitch(c.igtl.isChecked(), c.port.value())
         c.port.setEnabled(not c.igtl.isChecked())
+        # The thread policy (usdemo/guide/threads.py) is applied in the process: its torch is its own.
+        decider = self.decider = Decider(run.checkpoint, sampler, n, None, seed, rig_running=True)
+        self.threads = None
 
         def job(stop):
-            from usdemo.guide.decision import load_guide
-            from usdemo.guide.live import guide_acquisition
-
-            guide = load_guide(run.checkpoint, sampler, n, None, seed)
             try:
-                inner = guide_acquisition(guide, acquisition, switch, max_rate_hz=rate, stop=stop, keep=False)
-                return (yield from _with_views(inner))
+                return (yield from guide_in_process(decider, acquisition, switch, max_rate_hz=rate, stop=stop))
             finally:
                 switch.close()
 
@@ -415,16 +407,17 @@ class GuideView(QWidget):
         """Only note the newest decision: drawing is the render timer's, within its budget."""
         if record.kind != "step" or record.result is None:
             return
-        d = record.result
-        image, v = record.detail
+        image, v = record.detail  # the result is an Answer of the guidance process (a Decision in tests)
+        if self.decider is not None and self.threads is None:
+            self.threads = self.decider.threads
         self.skipped += max(0, record.step - self.live_count - 1)  # replaced in the worker before they got here
         self.live_count = record.step
         self.live_times.append(time.monotonic())
         self.live_steps.append(record.step)
-        self.live_q.append((record.step, d.current.q))
+        self.live_q.append((record.step, v["q_current"]))
         if self.latest is not None:
             self.skipped += 1
-        self.latest = (d, image, v)
+        self.latest = (record.result, image, v)
         self._render_latest()
 
     def _render_latest(self) -> None:
@@ -448,8 +441,8 @@ class GuideView(QWidget):
         self.latest = None
         curve = np.asarray(self.live_q, float)
         self.q_curve.setData(curve[:, 0], curve[:, 1])
-        self.show_decision(int(d.frame), d, image, v, live=True)
-        self.frame_label.setText(f"live decision {d.frame + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
+        self.show_decision(int(v["frame"]), d, image, v, live=True)
+        self.frame_label.setText(f"live decision {v['frame'] + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
 
     def _igtl_state(self) -> None:
         switch = self.switch
@@ -484,6 +477,7 @@ class GuideView(QWidget):
         self._render_latest_now()
         self._igtl_state()
         self.switch = None
+        self.decider = None  # closed by the live job as it ended
         self.controls.port.setEnabled(True)
         self.live_result = result
         self._release_rig()
@@ -511,6 +505,9 @@ class GuideView(QWidget):
         self.render_timer.stop()
         self.waiting.stop()
         self._stop_worker(wait=True)
+        if self.decider is not None:  # the live job closes it; this is for a job that did not end in time
+            self.decider.close()
+            self.decider = None
         if self.guide is not None:
             self.guide.close()
             self.guide = None
