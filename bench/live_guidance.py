@@ -9,9 +9,12 @@ the rig" for ``--seconds``, while a thread posts a synthetic mouse click (press 
 release, timestamped when posted) on a button of the Guide view every 100 ms: the GUI
 input latency is the time from posting the press to the button's ``clicked``. It reports
 decisions/s, the decision time (p50/p95, ``Decision.seconds``), the click latency
-(p50/p95/max), the view's draws and skipped draws, and the process's resident memory at
-the 20th decision and at the end (growth, and growth per 1000 decisions). ``--beside``
-runs one CPU-bound process beside it for the whole run (the case of a busy machine).
+(p50/p95/max), the view's draws and skipped draws, and the resident memory of the
+window's process and of the guidance process (the window decides in a process of its own,
+usdemo/guide/decider.py) at the 20th decision and at the end (growth, and growth per 1000
+decisions); the round trip is from a frame's request leaving the window's process to its
+answer arriving. ``--beside`` runs one CPU-bound process beside it for the whole run (the
+case of a busy machine).
 
 Each backbone runs in a fresh process (so memory is its own). The small preset's run is
 trained for two steps on a scratch phantom study; VGG-16's weights are the same run's
@@ -42,11 +45,15 @@ CLICK_PERIOD_S = 0.1
 TICK_MS = 20
 
 
-def rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
+def rss_mb(pid: int | str = "self") -> float:
+    """A process's resident set (this one's by default), MB; NaN when it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return float("nan")
 
 
@@ -184,15 +191,17 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     view.controls.rate.setValue(rate)
 
     steps = [0]
+    trips: list[float] = []
 
     def on_record(record):  # the records the view takes (the newest of those made since it last took one)
         if record.kind == "step" and record.result is not None:
             steps[0] = record.step
             if "t" not in marks and record.step >= WARM_DECISIONS:
                 marks.update(t=time.monotonic(), rss=rss_mb(), renders=view.renders, skipped=view.skipped,
-                             step=record.step)
+                             step=record.step, pid=view.decider.pid, rss_worker=rss_mb(view.decider.pid))
             elif "t" in marks:
                 seen.append(record.result.seconds)
+                trips.append(record.result.round_trip_s)
 
     say("live on")
     view.controls.live.setChecked(True)
@@ -222,6 +231,7 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     gaps = np.diff(np.asarray(ticks)) * 1e3 - TICK_MS if len(ticks) > 1 else np.zeros(0)
     clicker.thread.join(1.0)
     t_end, rss_end, count = time.monotonic(), rss_mb(), steps[0]
+    rss_worker_end = rss_mb(marks["pid"])
     renders, skipped = view.renders - marks["renders"], view.skipped - marks["skipped"]
     view.controls.live.setChecked(False)
     spin(lambda: view.worker is None, 60)
@@ -237,6 +247,9 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
         "decisions_per_s": round(made / (t_end - marks["t"]), 3),
         "decision_ms": {"p50": round(float(np.percentile(decided, 50)), 2), "p95": round(float(np.percentile(decided, 95)), 2)}
         if len(decided) else None,
+        "round_trip_ms": {"p50": round(float(np.percentile(trips, 50)) * 1e3, 2),
+                          "p95": round(float(np.percentile(trips, 95)) * 1e3, 2)} if trips else None,
+        "decisions_in": "a guidance process of their own",
         "gui_input_latency_ms": {"clicks": int(len(lat)), "p50": round(float(np.percentile(lat, 50)), 2),
                                  "p95": round(float(np.percentile(lat, 95)), 2), "max": round(float(lat.max()), 2)}
         if len(lat) else None,
@@ -247,6 +260,10 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
         "draws": renders, "skipped_draws": skipped,
         "rss_mb": {"at_warm": round(marks["rss"], 1), "end": round(rss_end, 1), "growth": round(rss_end - marks["rss"], 1),
                    "growth_per_1000_decisions": round(1000 * (rss_end - marks["rss"]) / max(1, made), 1)},
+        "guidance_process_rss_mb": {"at_warm": round(marks["rss_worker"], 1), "end": round(rss_worker_end, 1),
+                                    "growth": round(rss_worker_end - marks["rss_worker"], 1),
+                                    "growth_per_1000_decisions":
+                                        round(1000 * (rss_worker_end - marks["rss_worker"]) / max(1, made), 1)},
         "torch_intra_op_threads": threads,
         "loadavg_start": [round(v, 2) for v in load_start], "loadavg_end": [round(v, 2) for v in os.getloadavg()],
     }
@@ -284,12 +301,13 @@ def main() -> int:
         run["video"] = args.video or "the app's simulated rig"
         runs.append(run)
         d, g, m, e = run["decision_ms"], run["gui_input_latency_ms"], run["rss_mb"], run["event_loop_lateness_ms"]
+        w = run["guidance_process_rss_mb"]
         clicks = f"click p50 {g['p50']:.0f} / p95 {g['p95']:.0f} ms ({g['clicks']} clicks)" if g else (
             f"{run['clicks_posted']} clicks posted, none answered")
         late = f"event loop late p50 {e['p50']:.0f} / p95 {e['p95']:.0f} / max {e['max']:.0f} ms" if e else "no timer tick"
         print(f"{backbone:>6}{' +1 CPU hog' if args.beside else ''}: {run['decisions_per_s']:.1f} decisions/s, "
               f"decision p50 {d['p50']:.0f} / p95 {d['p95']:.0f} ms, {clicks}, {late}, "
-              f"memory {m['growth']:+.1f} MB over {run['decisions']} decisions, "
+              f"memory {m['growth']:+.1f} MB (guidance process {w['growth']:+.1f} MB) over {run['decisions']} decisions, "
               f"load {run['loadavg_start'][0]:.2f} -> {run['loadavg_end'][0]:.2f}", flush=True)
     found = git_commit()
     report = {"benchmark": "live_guidance", "commit": found["commit"], "dirty": found["dirty"], "cores": os.cpu_count(),

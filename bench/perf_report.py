@@ -234,7 +234,9 @@ def live_section(report: dict) -> list[str]:
                "on for the seconds given after its first 20 decisions; a thread posts a synthetic click on a button "
                "of the view every 100 ms (one in flight at a time) and the latency is posting to `clicked`; the "
                "event loop's lateness is how late a 20 ms timer fires. Decision times are those of the decisions "
-               "the view drew. Memory is the process's resident set, from the 20th decision to the end. Goals "
+               "the view drew. The window decides in a guidance process of its own (usdemo/guide/decider.py), "
+               "so memory is given for both processes: each one's resident set, from the 20th decision to the end. "
+               "Goals "
                "(2 cores): small preset >= 10 decisions/s, VGG-16 >= 2, click p95 <= 100 ms, memory <= 5 MB per "
                "1000 decisions; each is said met or missed at the load average (1 min) of its run, which on this "
                "shared machine is far above the 1-2 the goals assume.")
@@ -242,8 +244,8 @@ def live_section(report: dict) -> list[str]:
     out += ["", f"Run of {m['time_utc']}, commit `{m['commit'][:10]}`{' (with uncommitted changes)' if m.get('dirty') else ''}, "
             f"{m['cores']} cores.", ""]
     out.append("| backbone | CPU hog beside | load (start -> end) | decisions/s | decision p50 / p95 | clicks | "
-               "click p50 / p95 / max | timer late p95 | memory | torch threads |")
-    out.append("|---|---|---|---|---|---:|---|---:|---|---:|")
+               "click p50 / p95 / max | timer late p95 | memory | guidance process memory | torch threads |")
+    out.append("|---|---|---|---|---|---:|---|---:|---|---|---:|")
     for r in m["runs"]:
         load = max(r["loadavg_start"][0], r["loadavg_end"][0])
         g, e, mem = r["gui_input_latency_ms"], r.get("event_loop_lateness_ms"), r["rss_mb"]
@@ -254,10 +256,13 @@ def live_section(report: dict) -> list[str]:
         memory = (f"{mem['growth']:+.1f} MB over {r['decisions']} ({mem['growth_per_1000_decisions']:+.0f} MB per 1000: "
                   f"{_vs(mem['growth_per_1000_decisions'], LIVE_MEMORY_GOAL_MB, load, False)})")
         late = f"{e['p95']:.0f} ms" if e else "-"
+        w = r.get("guidance_process_rss_mb")
+        worker = (f"{w['growth']:+.1f} MB ({w['growth_per_1000_decisions']:+.0f} MB per 1000)" if w else
+                  "- (decided in the window's process)")
         out.append(f"| {r['backbone']} | {'yes' if r.get('cpu_bound_process_beside') else 'no'} "
                    f"| {r['loadavg_start'][0]:.1f} -> {r['loadavg_end'][0]:.1f} | {rate} "
                    f"| {r['decision_ms']['p50']:.0f} / {r['decision_ms']['p95']:.0f} ms | {r.get('clicks_posted', '-')} "
-                   f"| {clicks} | {late} | {memory} "
+                   f"| {clicks} | {late} | {memory} | {worker} "
                    f"| {r.get('torch_intra_op_threads')} |")
     return out
 

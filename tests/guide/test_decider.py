@@ -82,7 +82,7 @@ def test_a_model_that_cannot_load_is_one_line(tmp_path):
     garbage.parent.mkdir()
     garbage.write_bytes(b"not a checkpoint at all" * 10)
     with Decider(garbage) as decider:
-        with pytest.raises(GuidanceProcessError) as caught:
+        with pytest.raises(GuidanceProcessError, match="not a readable checkpoint") as caught:
             decider.wait_ready(LOAD_S)
     line = str(caught.value)
     assert "\n" not in line and "best.pt" in line and "corrupt" in line, line
