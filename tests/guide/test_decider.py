@@ -101,3 +101,34 @@ def test_a_worker_that_dies_is_one_line(tiny_run):
         assert "\n" not in decider.error and not decider.ready
         decider.submit(0, _image(), QUAT, WRENCH)  # asked of a dead worker: nothing happens, nothing raises
         assert decider.poll(0.0) is None
+
+
+def _ended(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return any(line.split()[1:2] == ["Z"] for line in f if line.startswith("State:"))  # a zombie has ended
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+def test_the_worker_ends_when_the_window_process_is_killed(tiny_run):
+    """A window killed outright (no close) leaves no guidance process using a core: the worker sees its pipe close."""
+    import subprocess
+    import sys
+
+    script = ("import os, signal, sys\n"
+              "from usdemo.guide.decider import Decider\n"
+              "if __name__ == '__main__':\n"
+              f"    d = Decider({str(tiny_run / 'best.pt')!r}, n=50)\n"
+              "    d.start()\n"
+              "    d.wait_ready(300)\n"
+              "    print(d.pid, flush=True)\n"
+              "    os.kill(os.getpid(), signal.SIGKILL)\n")
+    done = subprocess.run([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, timeout=LOAD_S)
+    assert done.returncode == -9
+    pid = int(done.stdout.split()[0])
+    end = time.monotonic() + 60
+    while not _ended(pid) and time.monotonic() < end:
+        time.sleep(0.05)  # polling another process's state: nothing to wait on
+    assert _ended(pid)

@@ -124,9 +124,21 @@ def _guide_view(qtbot, study, make_tab):
 
 
 def _children():
+    """This process's guidance processes: multiprocessing's own list, and (on Linux) every child the kernel
+    lists that multiprocessing spawned (multiprocessing's resource tracker, one per process, is not one)."""
     import multiprocessing
+    import os
+    from pathlib import Path
 
-    return {p.pid for p in multiprocessing.active_children()}
+    found = {p.pid for p in multiprocessing.active_children()}
+    for children in Path(f"/proc/{os.getpid()}/task").glob("*/children"):
+        for pid in children.read_text().split():
+            try:
+                if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():
+                    found.add(int(pid))
+            except OSError:  # ended meanwhile
+                pass
+    return found
 
 
 def test_live_decisions_are_made_in_a_process_of_their_own_and_cost_this_one_little(qtbot, study, make_tab,
