@@ -405,6 +405,8 @@ class GuideView(QWidget):
 
     def _live_step(self, record) -> None:
         """Only note the newest decision: drawing is the render timer's, within its budget."""
+        if record.kind == "prepare" and record.message:  # loading the model in the guidance process takes seconds
+            self.frame_label.setText(f"live: {record.message}…")
         if record.kind != "step" or record.result is None:
             return
         image, v = record.detail  # the result is an Answer of the guidance process (a Decision in tests)
