@@ -77,6 +77,14 @@ def test_close_leaves_no_child_process(tiny_run):
     decider.close()  # twice is harmless
 
 
+def test_a_decider_closed_before_it_started_never_starts(tmp_path):
+    """A window closing while live guidance is only starting: the process is not spawned after the close."""
+    decider = Decider(tmp_path / "best.pt")
+    decider.close()
+    decider.start()
+    assert decider.process is None and decider.pid is None and not decider.wait_ready(1.0)
+
+
 def test_a_model_that_cannot_load_is_one_line(tmp_path):
     garbage = tmp_path / "run" / "best.pt"
     garbage.parent.mkdir()

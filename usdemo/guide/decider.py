@@ -158,16 +158,20 @@ class Decider:
 
     # -- the worker's life ---------------------------------------------------------------------
     def start(self) -> None:
-        if self.process is not None:
-            raise RuntimeError("the guidance process was started already; make a new Decider")
-        ours, theirs = self._ctx.Pipe(duplex=True)
-        self._stop = self._ctx.Event()
-        self.process = self._ctx.Process(target=_serve, args=(theirs, self._stop, self.options),
-                                         name="usdemo guidance", daemon=True)
-        self.process.start()
-        self._pid = self.process.pid
-        theirs.close()  # only the worker holds its end: when it dies, ours reads end-of-file
-        self._conn = ours
+        """Spawn the worker (it then loads the model: :meth:`wait_ready`). Nothing happens once closed."""
+        with self._lock:  # a close() from another thread waits for the process to exist, then ends it
+            if self.process is not None:
+                raise RuntimeError("the guidance process was started already; make a new Decider")
+            if self.closed:
+                return
+            ours, theirs = self._ctx.Pipe(duplex=True)
+            self._stop = self._ctx.Event()
+            self.process = self._ctx.Process(target=_serve, args=(theirs, self._stop, self.options),
+                                             name="usdemo guidance", daemon=True)
+            self.process.start()
+            self._pid = self.process.pid
+            theirs.close()  # only the worker holds its end: when it dies, ours reads end-of-file
+            self._conn = ours
 
     @property
     def ready(self) -> bool:
@@ -206,7 +210,7 @@ class Decider:
             if self.closed:
                 return
             self.closed = True
-        process = self.process
+            process = self.process
         if process is None:
             return
         self._stop.set()
