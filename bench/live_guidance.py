@@ -13,8 +13,9 @@ decisions/s, the decision time (p50/p95, ``Decision.seconds``), the click latenc
 window's process and of the guidance process (the window decides in a process of its own,
 usdemo/guide/decider.py) at the 20th decision and at the end (growth, and growth per 1000
 decisions); the round trip is from a frame's request leaving the window's process to its
-answer arriving. ``--beside`` runs one CPU-bound process beside it for the whole run (the
-case of a busy machine).
+answer arriving, and each thread's share of a core over the measured seconds (the GUI
+thread, the rig's device threads, the relay, the guidance process). ``--beside`` runs one
+CPU-bound process beside it for the whole run (the case of a busy machine).
 
 Each backbone runs in a fresh process (so memory is its own). The small preset's run is
 trained for two steps on a scratch phantom study; VGG-16's weights are the same run's
@@ -94,6 +95,31 @@ def make_study(root: Path, backbone: str):
         del model
         torch.set_num_threads(torch.get_num_threads())
     return study
+
+
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) each thread of this process has used, by Python thread name (the GUI thread
+    is the main one; threads Python does not know, torch's and Qt's, are summed as "native")."""
+    tick = os.sysconf("SC_CLK_TCK")
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    used: dict[str, float] = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        name = names.get(int(task.name), "native")
+        used[name] = used.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return used
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds a process has used (user + system); NaN when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class Clicker:
@@ -198,7 +224,8 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
             steps[0] = record.step
             if "t" not in marks and record.step >= WARM_DECISIONS:
                 marks.update(t=time.monotonic(), rss=rss_mb(), renders=view.renders, skipped=view.skipped,
-                             step=record.step, pid=view.decider.pid, rss_worker=rss_mb(view.decider.pid))
+                             step=record.step, pid=view.decider.pid, rss_worker=rss_mb(view.decider.pid),
+                             cpu=thread_cpu_s(), cpu_worker=process_cpu_s(view.decider.pid))
             elif "t" in marks:
                 seen.append(record.result.seconds)
                 trips.append(record.result.round_trip_s)
@@ -232,6 +259,12 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     clicker.thread.join(1.0)
     t_end, rss_end, count = time.monotonic(), rss_mb(), steps[0]
     rss_worker_end = rss_mb(marks["pid"])
+    cpu_end, cpu_worker_end = thread_cpu_s(), process_cpu_s(marks["pid"])
+    wall = t_end - marks["t"]
+    # Each thread's share of a core over the measured seconds: a GUI thread near 1.0 is busy itself; one far
+    # below it while the event loop is late waits (for the GIL, or for a core).
+    cpu_share = {name: round((cpu_end[name] - marks["cpu"].get(name, 0.0)) / wall, 3) for name in sorted(cpu_end)}
+    cpu_share["guidance process"] = round((cpu_worker_end - marks["cpu_worker"]) / wall, 3)
     renders, skipped = view.renders - marks["renders"], view.skipped - marks["skipped"]
     view.controls.live.setChecked(False)
     spin(lambda: view.worker is None, 60)
@@ -265,6 +298,7 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
                                     "growth_per_1000_decisions":
                                         round(1000 * (rss_worker_end - marks["rss_worker"]) / max(1, made), 1)},
         "torch_intra_op_threads": threads,
+        "cpu_share_of_a_core": cpu_share,
         "loadavg_start": [round(v, 2) for v in load_start], "loadavg_end": [round(v, 2) for v in os.getloadavg()],
     }
 
@@ -309,6 +343,9 @@ def main() -> int:
               f"decision p50 {d['p50']:.0f} / p95 {d['p95']:.0f} ms, {clicks}, {late}, "
               f"memory {m['growth']:+.1f} MB (guidance process {w['growth']:+.1f} MB) over {run['decisions']} decisions, "
               f"load {run['loadavg_start'][0]:.2f} -> {run['loadavg_end'][0]:.2f}", flush=True)
+        busy = sorted(run["cpu_share_of_a_core"].items(), key=lambda kv: -kv[1])
+        print("        share of a core: " + ", ".join(f"{name} {share:.2f}" for name, share in busy if share >= 0.01),
+              flush=True)
     found = git_commit()
     report = {"benchmark": "live_guidance", "commit": found["commit"], "dirty": found["dirty"], "cores": os.cpu_count(),
               "affinity": len(os.sched_getaffinity(0)), "python": platform.python_version(),
