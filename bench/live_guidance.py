@@ -157,7 +157,7 @@ def say(text: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {text}", file=sys.stderr, flush=True)
 
 
-def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = None) -> dict:
+def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = None, trace: bool = False) -> dict:
     os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
     from PySide6.QtCore import QEventLoop, QTimer
     from PySide6.QtWidgets import QApplication
@@ -226,6 +226,10 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
                 marks.update(t=time.monotonic(), rss=rss_mb(), renders=view.renders, skipped=view.skipped,
                              step=record.step, pid=view.decider.pid, rss_worker=rss_mb(view.decider.pid),
                              cpu=thread_cpu_s(), cpu_worker=process_cpu_s(view.decider.pid))
+                if trace:
+                    import tracemalloc
+
+                    tracemalloc.start(8)
             elif "t" in marks:
                 seen.append(record.result.seconds)
                 trips.append(record.result.round_trip_s)
@@ -259,6 +263,15 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     clicker.thread.join(1.0)
     t_end, rss_end, count = time.monotonic(), rss_mb(), steps[0]
     rss_worker_end = rss_mb(marks["pid"])
+    if trace:
+        import tracemalloc
+
+        held = tracemalloc.take_snapshot().statistics("traceback")
+        tracemalloc.stop()
+        say(f"allocated since the {WARM_DECISIONS}th decision and still held, largest first:")
+        for stat in held[:12]:
+            say(f"  {stat.size / 1e6:7.2f} MB in {stat.count} blocks: " +
+                " <- ".join(f"{Path(f.filename).name}:{f.lineno}" for f in list(stat.traceback)[::-1][:4]))
     cpu_end, cpu_worker_end = thread_cpu_s(), process_cpu_s(marks["pid"])
     wall = t_end - marks["t"]
     # Each thread's share of a core over the measured seconds: a GUI thread near 1.0 is busy itself; one far
@@ -312,17 +325,21 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=10.0, help="the view's cap on decisions a second (default 10)")
     ap.add_argument("--beside", action="store_true", help="run one CPU-bound process beside each run")
     ap.add_argument("--video", metavar="WxH@FPS", help="the simulated rig's video (default: the app's simulated rig)")
+    ap.add_argument("--tracemalloc", action="store_true",
+                    help="say (on stderr) what the window's process allocated while measuring and still holds "
+                         "(slows it: the figures of such a run are not comparable)")
     ap.add_argument("--one", metavar="BACKBONE", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video)))
+        print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video, args.tracemalloc)))
         return 0
     runs = []
     for backbone in args.backbones:
         hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.beside else None
         try:
             done = subprocess.run([sys.executable, __file__, "--one", backbone, "--seconds", str(args.seconds),
-                                   "--n", str(args.n), "--rate", str(args.rate)] + (["--video", args.video] if args.video else []),
+                                   "--n", str(args.n), "--rate", str(args.rate)] + (["--video", args.video] if args.video else [])
+                                  + (["--tracemalloc"] if args.tracemalloc else []),
                                   stdout=subprocess.PIPE, text=True)
         finally:
             if hog is not None:
