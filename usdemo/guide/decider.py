@@ -345,7 +345,9 @@ def guide_in_process(decider: Decider, acquisition, sender=None, decisions: int 
                 if seen is not None:
                     last_t, image, quat, wrench = seen
                     images = {decider.submit(count, image, quat, wrench): image}  # the one request in the worker
-                    next_at = now + period
+                    # On a grid of the cap's period, not from this request: waiting for a new frame now does not
+                    # lower the rate below the cap; behind it (a slow model), the grid starts again from here.
+                    next_at = max(next_at + period, now)
                 elif not count and now - t0 > startup_timeout_s:
                     raise DeviceError(f"no frame, pose and force within {startup_timeout_s:g} s from {no_frames}")
             # Waiting on the pipe releases the GIL: while a decision is made, this thread costs nothing.
