@@ -235,7 +235,10 @@ def live_section(report: dict) -> list[str]:
                "of the view every 100 ms (one in flight at a time) and the latency is posting to `clicked`; the "
                "event loop's lateness is how late a 20 ms timer fires. Decision times are those of the decisions "
                "the view drew. The window decides in a guidance process of its own (usdemo/guide/decider.py), "
-               "so memory is given for both processes: each one's resident set, from the 20th decision to the end. "
+               "so memory is given for both processes: each one's resident set, from the 20th decision to the end "
+               "(per 1000 decisions: that growth scaled by the run's decisions, whatever caused it; "
+               "`--tracemalloc` says what the window's process allocated and still holds), and the CPU each used "
+               "as a share of one core. "
                "Goals "
                "(2 cores): small preset >= 10 decisions/s, VGG-16 >= 2, click p95 <= 100 ms, memory <= 5 MB per "
                "1000 decisions; each is said met or missed at the load average (1 min) of its run, which on this "
@@ -244,8 +247,9 @@ def live_section(report: dict) -> list[str]:
     out += ["", f"Run of {m['time_utc']}, commit `{m['commit'][:10]}`{' (with uncommitted changes)' if m.get('dirty') else ''}, "
             f"{m['cores']} cores.", ""]
     out.append("| backbone | CPU hog beside | load (start -> end) | decisions/s | decision p50 / p95 | clicks | "
-               "click p50 / p95 / max | timer late p95 | memory | guidance process memory | torch threads |")
-    out.append("|---|---|---|---|---|---:|---|---:|---|---|---:|")
+               "click p50 / p95 / max | timer late p95 | memory | guidance process memory | CPU (GUI thread, guidance "
+               "process) | torch threads |")
+    out.append("|---|---|---|---|---|---:|---|---:|---|---|---|---:|")
     for r in m["runs"]:
         load = max(r["loadavg_start"][0], r["loadavg_end"][0])
         g, e, mem = r["gui_input_latency_ms"], r.get("event_loop_lateness_ms"), r["rss_mb"]
@@ -259,10 +263,12 @@ def live_section(report: dict) -> list[str]:
         w = r.get("guidance_process_rss_mb")
         worker = (f"{w['growth']:+.1f} MB ({w['growth_per_1000_decisions']:+.0f} MB per 1000)" if w else
                   "- (decided in the window's process)")
+        share = r.get("cpu_share_of_a_core")
+        cpu = (f"{share.get('MainThread', 0):.2f}, {share.get('guidance process', 0):.2f} of a core" if share else "-")
         out.append(f"| {r['backbone']} | {'yes' if r.get('cpu_bound_process_beside') else 'no'} "
                    f"| {r['loadavg_start'][0]:.1f} -> {r['loadavg_end'][0]:.1f} | {rate} "
                    f"| {r['decision_ms']['p50']:.0f} / {r['decision_ms']['p95']:.0f} ms | {r.get('clicks_posted', '-')} "
-                   f"| {clicks} | {late} | {memory} | {worker} "
+                   f"| {clicks} | {late} | {memory} | {worker} | {cpu} "
                    f"| {r.get('torch_intra_op_threads')} |")
     return out
 
