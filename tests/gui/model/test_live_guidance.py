@@ -214,3 +214,40 @@ def test_a_guidance_process_that_dies_says_so_in_one_line(qtbot, study, make_tab
     line = view.notice.text()
     assert line.startswith("the guidance process stopped unexpectedly (killed by signal 9)") and "\n" not in line, line
     assert view.worker is None and not _children()
+
+
+def test_live_decisions_keep_the_axes_still(qtbot, study):
+    """An axis whose range changes rebuilds its ticks at the next paint: most of a plot's cost to the GUI thread.
+    Live, the timeline's decision axis moves in steps, the force bars' range only when a bar leaves it."""
+    view = GuideView(study)
+    qtbot.addWidget(view)
+    view.resize(1280, 800)
+    view.show()
+    qtbot.waitExposed(view)
+    ranges = {"timeline": set(), "forces": set()}
+    for i, (d, image) in enumerate(_decisions(30, n=200)):
+        view._live_step(Progress("step", step=i + 1, result=d, detail=(image, decision_view(d))))
+        view._render_latest_now()
+        ranges["timeline"].add(tuple(view.timeline.viewRange()[0]))
+        ranges["forces"].add(tuple(view.forces.viewRange()[1]))
+        lo, hi = view.forces.viewRange()[1]
+        heights = np.concatenate([view.forces.current.opts["height"], view.forces.proposed.opts["height"]])
+        assert lo <= heights.min() and heights.max() <= hi  # every bar within what is shown
+    assert len(ranges["timeline"]) == 1 and len(ranges["forces"]) <= 4, ranges
+
+
+def test_the_orientation_square_moves_only_when_the_probe_nears_its_edge(qtbot):
+    from usdemo.gui.model.guide_widgets import OrientationView
+
+    view = OrientationView()
+    qtbot.addWidget(view)
+    rng = np.random.default_rng(0)
+    shown = set()
+    for _ in range(20):  # the probe trembles by half a degree, the proposals by a few
+        now = np.array([0.0, 10.0, -5.0]) + rng.uniform(-0.5, 0.5, 3)
+        view.set_angles(now, now + rng.uniform(-3, 3, 3), 3.0)
+        shown.add(view.shown)
+    assert len(shown) == 1
+    view.set_angles(np.array([0.0, 30.0, -5.0]), np.array([0.0, 31.0, -5.0]), 1.0)  # moved well away
+    (x0, x1), (y0, y1) = view.viewRange()
+    assert x0 < 30.0 < x1 and y0 < -5.0 < y1 and view.shown not in shown

@@ -26,6 +26,7 @@ FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with s
 RENDER_MS = 30  # live: how often the view looks for a decision to draw (the newest; older ones are skipped)
 UNPAINTED_S = 0.5  # live: draw anyway when the last decision has not been painted for this long
 LIVE_CURVE = 600  # live: decisions the Q curve keeps
+LIVE_STEP = 100  # live: the timeline's decision axis moves in steps of this many
 
 
 def _open_job(checkpoint, recording, sampler, n, seed, study, stop):
@@ -67,6 +68,7 @@ class GuideView(QWidget):
         self.live_count = 0
         self.live_result = None
         self.latest = None  # live: the newest decision not drawn yet, (decision, image, view)
+        self.live_x = None  # live: where the timeline's decision axis starts (moved in steps)
         self.switch = None  # live: the OpenIGTLink output (usdemo.guide.igtl_out.SenderSwitch)
         self.decider = None  # live: the guidance process (usdemo.guide.decider.Decider)
         self.threads = None  # live: torch's intra-op threads in the guidance process
@@ -215,6 +217,8 @@ class GuideView(QWidget):
         self.slider.setRange(0, self.guide.n_frames - 1)
         self.slider.blockSignals(False)
         self._labels()
+        self.timeline.enableAutoRange(x=True)  # live guidance steps the range itself
+        self.live_x = None
         self.q_curve.setData(frames[np.isfinite(q)] + 1, q[np.isfinite(q)])
         spread = np.arange(0, self.guide.n_frames, max(1, self.guide.n_frames // 20))
         self.first = [int(i) for i in spread if self.guide.valid(i)][:FIRST_DECISIONS]
@@ -373,6 +377,7 @@ class GuideView(QWidget):
         self.live_steps.clear()
         self.live_q.clear()
         self.live_count, self.latest, self.decisions = 0, None, {}
+        self.live_x = None
         self.proposal_dots.setData([], [])
         self.labels_strip.clear()
         self.labels_title.setText("Live: no labels yet (the timeline counts decisions)")
@@ -443,6 +448,12 @@ class GuideView(QWidget):
         self.latest = None
         curve = np.asarray(self.live_q, float)
         self.q_curve.setData(curve[:, 0], curve[:, 1])
+        # The decision axis moves in steps of LIVE_STEP, not by one each decision (which would rebuild the
+        # timeline's axis, and the labels' linked to it, at every paint).
+        start = int(curve[0, 0]) // LIVE_STEP * LIVE_STEP
+        if start != self.live_x:
+            self.live_x = start
+            self.timeline.setXRange(start + 0.5, start + LIVE_CURVE + LIVE_STEP + 0.5, padding=0)
         self.show_decision(int(v["frame"]), d, image, v, live=True)
         self.frame_label.setText(f"live decision {v['frame'] + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
 

@@ -66,6 +66,18 @@ class QGauge(QWidget):
         p.end()
 
 
+def steady_range(shown: tuple[float, float] | None, low: float, high: float, margin: float = 0.25,
+                 loose: float = 3.0) -> tuple[float, float] | None:
+    """A new axis range for values within [low, high], or None to keep ``shown``: it is kept while it holds
+    them and is no more than ``loose`` times their span, and a new one has ``margin`` of their span either side.
+    An axis whose range changes regenerates its ticks and labels when painted, which is most of what a
+    plot costs the GUI thread: live guidance draws up to ten decisions a second."""
+    span = max(high - low, 1e-9)
+    if shown is not None and shown[0] <= low and high <= shown[1] and shown[1] - shown[0] <= loose * (1 + 2 * margin) * span:
+        return None
+    return low - margin * span, high + margin * span
+
+
 def plain_axes(plot: pg.PlotWidget) -> None:
     """Axes in the units they are labelled with: no automatic "(x0.001)" rescaling (an empty
     plot would otherwise show one at +-400)."""
@@ -92,6 +104,7 @@ class OrientationView(pg.PlotWidget):
             self.addItem(item)
         self.text = pg.TextItem(color="#222", anchor=(0, 0))
         self.addItem(self.text)
+        self.shown: tuple[float, float, float] | None = None  # (roll, pitch, half-width) of the square shown
 
     def set_angles(self, current: np.ndarray, proposed: np.ndarray, turn_deg: float, turn=None) -> None:
         """``turn``: the move as tilt and twist (usdemo.guide.advice.Turn), shown above the angles."""
@@ -103,13 +116,19 @@ class OrientationView(pg.PlotWidget):
         self.arrow.setStyle(angle=180 - math.degrees(math.atan2(p1 - p0, r1 - r0)) if turn_deg > 1e-6 else 0)
         self.arrow.setVisible(turn_deg > 1e-6)
         span = max(6.0, 1.5 * max(abs(r1 - r0), abs(p1 - p0)))
-        self.setXRange(r0 - span, r0 + span, padding=0)
-        self.setYRange(p0 - span, p0 + span, padding=0)
+        # The square around the probe moves only when a point nears its edge or the move outgrows (or is
+        # lost in) it: a new range each decision would rebuild both axes at every paint (steady_range).
+        shown = self.shown
+        if (shown is None or not span <= shown[2] <= 2.5 * span
+                or max(abs(r0 - shown[0]), abs(r1 - shown[0]), abs(p0 - shown[1]), abs(p1 - shown[1])) > 0.8 * shown[2]):
+            shown = self.shown = (r0, p0, 1.25 * span)
+            self.setXRange(r0 - shown[2], r0 + shown[2], padding=0)
+            self.setYRange(p0 - shown[2], p0 + shown[2], padding=0)
         names = ANGLE_NAMES
         head = f"turn {turn_deg:.1f}°" if turn is None else _turn_lines(turn)
         self.text.setText(f"{head}\n{names[0]} {t0:.1f}° → {t1:.1f}°\n{names[1]} {r0:.1f}° → {r1:.1f}°\n"
                           f"{names[2]} {p0:.1f}° → {p1:.1f}°")
-        self.text.setPos(r0 - span, p0 + span)
+        self.text.setPos(shown[0] - shown[2], shown[1] + shown[2])
 
 
 def _turn_lines(turn) -> str:
@@ -135,11 +154,20 @@ class ForceBars(pg.PlotWidget):
         self.names = ("Fz", "Fx", "Fy", "Tx", "Ty", "Tz")
         self.getAxis("bottom").setTicks([list(enumerate(self.names))])
         self.setLabel("left", "N  (torques N·dm)")
+        self.setXRange(-0.6, 5.6, padding=0)
+        self.shown: tuple[float, float] | None = None  # the y range shown (steady_range)
 
     def set_forces(self, names, current: np.ndarray, proposed: np.ndarray) -> None:
         scale = np.array([1, 1, 1, 10, 10, 10], dtype=float)  # N·m -> N·dm: torques visible beside forces
-        self.current.setOpts(height=np.asarray(current, float) * scale)
-        self.proposed.setOpts(height=np.asarray(proposed, float) * scale)
+        heights = np.asarray(current, float) * scale, np.asarray(proposed, float) * scale
+        self.current.setOpts(height=heights[0])
+        self.proposed.setOpts(height=heights[1])
+        values = np.concatenate([heights[0], heights[1], [0.0]])
+        values = values[np.isfinite(values)]
+        new = steady_range(self.shown, float(values.min()), float(values.max())) if len(values) else None
+        if new is not None:
+            self.shown = new
+            self.setYRange(*new, padding=0)
 
 
 class CandidateCloud(pg.PlotWidget):
