@@ -9,9 +9,13 @@ the rig" for ``--seconds``, while a thread posts a synthetic mouse click (press 
 release, timestamped when posted) on a button of the Guide view every 100 ms: the GUI
 input latency is the time from posting the press to the button's ``clicked``. It reports
 decisions/s, the decision time (p50/p95, ``Decision.seconds``), the click latency
-(p50/p95/max), the view's draws and skipped draws, and the process's resident memory at
-the 20th decision and at the end (growth, and growth per 1000 decisions). ``--beside``
-runs one CPU-bound process beside it for the whole run (the case of a busy machine).
+(p50/p95/max), the view's draws and skipped draws, and the resident memory of the
+window's process and of the guidance process (the window decides in a process of its own,
+usdemo/guide/decider.py) at the 20th decision and at the end (growth, and growth per 1000
+decisions); the round trip is from a frame's request leaving the window's process to its
+answer arriving, and each thread's share of a core over the measured seconds (the GUI
+thread, the rig's device threads, the relay, the guidance process). ``--beside`` runs one
+CPU-bound process beside it for the whole run (the case of a busy machine).
 
 Each backbone runs in a fresh process (so memory is its own). The small preset's run is
 trained for two steps on a scratch phantom study; VGG-16's weights are the same run's
@@ -42,11 +46,15 @@ CLICK_PERIOD_S = 0.1
 TICK_MS = 20
 
 
-def rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
+def rss_mb(pid: int | str = "self") -> float:
+    """A process's resident set (this one's by default), MB; NaN when it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return float("nan")
 
 
@@ -89,6 +97,31 @@ def make_study(root: Path, backbone: str):
     return study
 
 
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) each thread of this process has used, by Python thread name (the GUI thread
+    is the main one; threads Python does not know, torch's and Qt's, are summed as "native")."""
+    tick = os.sysconf("SC_CLK_TCK")
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    used: dict[str, float] = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        name = names.get(int(task.name), "native")
+        used[name] = used.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return used
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds a process has used (user + system); NaN when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 class Clicker:
     """Posts a press and a release on ``button`` every CLICK_PERIOD_S from its own thread; the GUI thread timestamps clicked."""
 
@@ -124,7 +157,7 @@ def say(text: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {text}", file=sys.stderr, flush=True)
 
 
-def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = None) -> dict:
+def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = None, trace: bool = False) -> dict:
     os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
     from PySide6.QtCore import QEventLoop, QTimer
     from PySide6.QtWidgets import QApplication
@@ -184,15 +217,22 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     view.controls.rate.setValue(rate)
 
     steps = [0]
+    trips: list[float] = []
 
     def on_record(record):  # the records the view takes (the newest of those made since it last took one)
         if record.kind == "step" and record.result is not None:
             steps[0] = record.step
             if "t" not in marks and record.step >= WARM_DECISIONS:
                 marks.update(t=time.monotonic(), rss=rss_mb(), renders=view.renders, skipped=view.skipped,
-                             step=record.step)
+                             step=record.step, pid=view.decider.pid, rss_worker=rss_mb(view.decider.pid),
+                             cpu=thread_cpu_s(), cpu_worker=process_cpu_s(view.decider.pid))
+                if trace:
+                    import tracemalloc
+
+                    tracemalloc.start(8)
             elif "t" in marks:
                 seen.append(record.result.seconds)
+                trips.append(record.result.round_trip_s)
 
     say("live on")
     view.controls.live.setChecked(True)
@@ -222,6 +262,22 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     gaps = np.diff(np.asarray(ticks)) * 1e3 - TICK_MS if len(ticks) > 1 else np.zeros(0)
     clicker.thread.join(1.0)
     t_end, rss_end, count = time.monotonic(), rss_mb(), steps[0]
+    rss_worker_end = rss_mb(marks["pid"])
+    if trace:
+        import tracemalloc
+
+        held = tracemalloc.take_snapshot().statistics("traceback")
+        tracemalloc.stop()
+        say(f"allocated since the {WARM_DECISIONS}th decision and still held, largest first:")
+        for stat in held[:12]:
+            say(f"  {stat.size / 1e6:7.2f} MB in {stat.count} blocks: " +
+                " <- ".join(f"{Path(f.filename).name}:{f.lineno}" for f in list(stat.traceback)[::-1][:4]))
+    cpu_end, cpu_worker_end = thread_cpu_s(), process_cpu_s(marks["pid"])
+    wall = t_end - marks["t"]
+    # Each thread's share of a core over the measured seconds: a GUI thread near 1.0 is busy itself; one far
+    # below it while the event loop is late waits (for the GIL, or for a core).
+    cpu_share = {name: round((cpu_end[name] - marks["cpu"].get(name, 0.0)) / wall, 3) for name in sorted(cpu_end)}
+    cpu_share["guidance process"] = round((cpu_worker_end - marks["cpu_worker"]) / wall, 3)
     renders, skipped = view.renders - marks["renders"], view.skipped - marks["skipped"]
     view.controls.live.setChecked(False)
     spin(lambda: view.worker is None, 60)
@@ -237,6 +293,9 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
         "decisions_per_s": round(made / (t_end - marks["t"]), 3),
         "decision_ms": {"p50": round(float(np.percentile(decided, 50)), 2), "p95": round(float(np.percentile(decided, 95)), 2)}
         if len(decided) else None,
+        "round_trip_ms": {"p50": round(float(np.percentile(trips, 50)) * 1e3, 2),
+                          "p95": round(float(np.percentile(trips, 95)) * 1e3, 2)} if trips else None,
+        "decisions_in": "a guidance process of their own",
         "gui_input_latency_ms": {"clicks": int(len(lat)), "p50": round(float(np.percentile(lat, 50)), 2),
                                  "p95": round(float(np.percentile(lat, 95)), 2), "max": round(float(lat.max()), 2)}
         if len(lat) else None,
@@ -247,7 +306,12 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
         "draws": renders, "skipped_draws": skipped,
         "rss_mb": {"at_warm": round(marks["rss"], 1), "end": round(rss_end, 1), "growth": round(rss_end - marks["rss"], 1),
                    "growth_per_1000_decisions": round(1000 * (rss_end - marks["rss"]) / max(1, made), 1)},
+        "guidance_process_rss_mb": {"at_warm": round(marks["rss_worker"], 1), "end": round(rss_worker_end, 1),
+                                    "growth": round(rss_worker_end - marks["rss_worker"], 1),
+                                    "growth_per_1000_decisions":
+                                        round(1000 * (rss_worker_end - marks["rss_worker"]) / max(1, made), 1)},
         "torch_intra_op_threads": threads,
+        "cpu_share_of_a_core": cpu_share,
         "loadavg_start": [round(v, 2) for v in load_start], "loadavg_end": [round(v, 2) for v in os.getloadavg()],
     }
 
@@ -261,17 +325,21 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=10.0, help="the view's cap on decisions a second (default 10)")
     ap.add_argument("--beside", action="store_true", help="run one CPU-bound process beside each run")
     ap.add_argument("--video", metavar="WxH@FPS", help="the simulated rig's video (default: the app's simulated rig)")
+    ap.add_argument("--tracemalloc", action="store_true",
+                    help="say (on stderr) what the window's process allocated while measuring and still holds "
+                         "(slows it: the figures of such a run are not comparable)")
     ap.add_argument("--one", metavar="BACKBONE", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video)))
+        print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video, args.tracemalloc)))
         return 0
     runs = []
     for backbone in args.backbones:
         hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.beside else None
         try:
             done = subprocess.run([sys.executable, __file__, "--one", backbone, "--seconds", str(args.seconds),
-                                   "--n", str(args.n), "--rate", str(args.rate)] + (["--video", args.video] if args.video else []),
+                                   "--n", str(args.n), "--rate", str(args.rate)] + (["--video", args.video] if args.video else [])
+                                  + (["--tracemalloc"] if args.tracemalloc else []),
                                   stdout=subprocess.PIPE, text=True)
         finally:
             if hog is not None:
@@ -284,13 +352,17 @@ def main() -> int:
         run["video"] = args.video or "the app's simulated rig"
         runs.append(run)
         d, g, m, e = run["decision_ms"], run["gui_input_latency_ms"], run["rss_mb"], run["event_loop_lateness_ms"]
+        w = run["guidance_process_rss_mb"]
         clicks = f"click p50 {g['p50']:.0f} / p95 {g['p95']:.0f} ms ({g['clicks']} clicks)" if g else (
             f"{run['clicks_posted']} clicks posted, none answered")
         late = f"event loop late p50 {e['p50']:.0f} / p95 {e['p95']:.0f} / max {e['max']:.0f} ms" if e else "no timer tick"
         print(f"{backbone:>6}{' +1 CPU hog' if args.beside else ''}: {run['decisions_per_s']:.1f} decisions/s, "
               f"decision p50 {d['p50']:.0f} / p95 {d['p95']:.0f} ms, {clicks}, {late}, "
-              f"memory {m['growth']:+.1f} MB over {run['decisions']} decisions, "
+              f"memory {m['growth']:+.1f} MB (guidance process {w['growth']:+.1f} MB) over {run['decisions']} decisions, "
               f"load {run['loadavg_start'][0]:.2f} -> {run['loadavg_end'][0]:.2f}", flush=True)
+        busy = sorted(run["cpu_share_of_a_core"].items(), key=lambda kv: -kv[1])
+        print("        share of a core: " + ", ".join(f"{name} {share:.2f}" for name, share in busy if share >= 0.01),
+              flush=True)
     found = git_commit()
     report = {"benchmark": "live_guidance", "commit": found["commit"], "dirty": found["dirty"], "cores": os.cpu_count(),
               "affinity": len(os.sched_getaffinity(0)), "python": platform.python_version(),

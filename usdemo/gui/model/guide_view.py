@@ -26,6 +26,7 @@ FIRST_DECISIONS = 3  # made when a recording is opened, so the view opens with s
 RENDER_MS = 30  # live: how often the view looks for a decision to draw (the newest; older ones are skipped)
 UNPAINTED_S = 0.5  # live: draw anyway when the last decision has not been painted for this long
 LIVE_CURVE = 600  # live: decisions the Q curve keeps
+LIVE_STEP = 100  # live: the timeline's decision axis moves in steps of this many
 
 
 def _open_job(checkpoint, recording, sampler, n, seed, study, stop):
@@ -48,18 +49,6 @@ def _decide_job(guide: RecordingGuide, frame: int):
     return result
 
 
-def _with_views(job):
-    """A live job whose step records carry (image, decision_view) as detail: what the view draws, made in the job's thread."""
-    while True:
-        try:
-            record = next(job)
-        except StopIteration as end:
-            return end.value
-        if record.kind == "step" and record.result is not None:
-            record.detail = (record.detail, decision_view(record.result))
-        yield record
-
-
 class GuideView(QWidget):
     message = Signal(str, str)
 
@@ -79,7 +68,10 @@ class GuideView(QWidget):
         self.live_count = 0
         self.live_result = None
         self.latest = None  # live: the newest decision not drawn yet, (decision, image, view)
+        self.live_x = None  # live: where the timeline's decision axis starts (moved in steps)
         self.switch = None  # live: the OpenIGTLink output (usdemo.guide.igtl_out.SenderSwitch)
+        self.decider = None  # live: the guidance process (usdemo.guide.decider.Decider)
+        self.threads = None  # live: torch's intra-op threads in the guidance process
         self.shown_id = 0  # counts decisions drawn; every panel is drawn from the same one
         self.renders, self.skipped = 0, 0
         self.last_render = 0.0
@@ -225,6 +217,8 @@ class GuideView(QWidget):
         self.slider.setRange(0, self.guide.n_frames - 1)
         self.slider.blockSignals(False)
         self._labels()
+        self.timeline.enableAutoRange(x=True)  # live guidance steps the range itself
+        self.live_x = None
         self.q_curve.setData(frames[np.isfinite(q)] + 1, q[np.isfinite(q)])
         spread = np.arange(0, self.guide.n_frames, max(1, self.guide.n_frames // 20))
         self.first = [int(i) for i in spread if self.guide.valid(i)][:FIRST_DECISIONS]
@@ -271,6 +265,7 @@ class GuideView(QWidget):
         self.worker = None
         self.render_timer.stop()
         self.switch = None
+        self.decider = None  # the live job closed its process on the way out
         self.controls.port.setEnabled(True)
         self._release_rig()
         self.notice.setText(text)
@@ -365,8 +360,12 @@ class GuideView(QWidget):
             self.rig_session.set_needed(False, "after live guidance; they start again on the Acquire tab", by=LIVE_GUIDANCE)
 
     def _start_live(self) -> None:
+        """Live decisions are made in a process of their own (usdemo.guide.decider): in a thread of this one,
+        their GIL-holding Python (sampling, Rotation, the accept rule) kept the GUI thread waiting. A thread
+        here only relays: it hands the process the newest frame, sends each proposal over OpenIGTLink and
+        leaves the newest answer for the render timer."""
+        from usdemo.guide.decider import Decider, guide_in_process
         from usdemo.guide.igtl_out import SenderSwitch
-        from usdemo.guide.threads import apply_thread_policy
 
         session = self.rig_session
         self._stop_worker()
@@ -378,22 +377,20 @@ class GuideView(QWidget):
         self.live_steps.clear()
         self.live_q.clear()
         self.live_count, self.latest, self.decisions = 0, None, {}
+        self.live_x = None
         self.proposal_dots.setData([], [])
         self.labels_strip.clear()
         self.labels_title.setText("Live: no labels yet (the timeline counts decisions)")
         self.timeline.setTitle("Q of each live decision")
-        self.threads = apply_thread_policy(rig_running=True)  # torch's threads are the process's: set here, once
         switch = self.switch = SenderSwitch(c.igtl.isChecked(), c.port.value())
         c.port.setEnabled(not c.igtl.isChecked())
+        # The thread policy (usdemo/guide/threads.py) is applied in the process: its torch is its own.
+        decider = self.decider = Decider(run.checkpoint, sampler, n, None, seed, rig_running=True)
+        self.threads = None
 
         def job(stop):
-            from usdemo.guide.decision import load_guide
-            from usdemo.guide.live import guide_acquisition
-
-            guide = load_guide(run.checkpoint, sampler, n, None, seed)
             try:
-                inner = guide_acquisition(guide, acquisition, switch, max_rate_hz=rate, stop=stop, keep=False)
-                return (yield from _with_views(inner))
+                return (yield from guide_in_process(decider, acquisition, switch, max_rate_hz=rate, stop=stop))
             finally:
                 switch.close()
 
@@ -413,18 +410,21 @@ class GuideView(QWidget):
 
     def _live_step(self, record) -> None:
         """Only note the newest decision: drawing is the render timer's, within its budget."""
+        if record.kind == "prepare" and record.message:  # loading the model in the guidance process takes seconds
+            self.frame_label.setText(f"live: {record.message}…")
         if record.kind != "step" or record.result is None:
             return
-        d = record.result
-        image, v = record.detail
+        image, v = record.detail  # the result is an Answer of the guidance process (a Decision in tests)
+        if self.decider is not None and self.threads is None:
+            self.threads = self.decider.threads
         self.skipped += max(0, record.step - self.live_count - 1)  # replaced in the worker before they got here
         self.live_count = record.step
         self.live_times.append(time.monotonic())
         self.live_steps.append(record.step)
-        self.live_q.append((record.step, d.current.q))
+        self.live_q.append((record.step, v["q_current"]))
         if self.latest is not None:
             self.skipped += 1
-        self.latest = (d, image, v)
+        self.latest = (record.result, image, v)
         self._render_latest()
 
     def _render_latest(self) -> None:
@@ -448,8 +448,14 @@ class GuideView(QWidget):
         self.latest = None
         curve = np.asarray(self.live_q, float)
         self.q_curve.setData(curve[:, 0], curve[:, 1])
-        self.show_decision(int(d.frame), d, image, v, live=True)
-        self.frame_label.setText(f"live decision {d.frame + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
+        # The decision axis moves in steps of LIVE_STEP, not by one each decision (which would rebuild the
+        # timeline's axis, and the labels' linked to it, at every paint).
+        start = int(curve[0, 0]) // LIVE_STEP * LIVE_STEP
+        if start != self.live_x:
+            self.live_x = start
+            self.timeline.setXRange(start + 0.5, start + LIVE_CURVE + LIVE_STEP + 0.5, padding=0)
+        self.show_decision(int(v["frame"]), d, image, v, live=True)
+        self.frame_label.setText(f"live decision {v['frame'] + 1}, {self.live_rate():.1f} decisions/s{self._igtl_line()}")
 
     def _igtl_state(self) -> None:
         switch = self.switch
@@ -484,6 +490,7 @@ class GuideView(QWidget):
         self._render_latest_now()
         self._igtl_state()
         self.switch = None
+        self.decider = None  # closed by the live job as it ended
         self.controls.port.setEnabled(True)
         self.live_result = result
         self._release_rig()
@@ -511,6 +518,9 @@ class GuideView(QWidget):
         self.render_timer.stop()
         self.waiting.stop()
         self._stop_worker(wait=True)
+        if self.decider is not None:  # the live job closes it; this is for a job that did not end in time
+            self.decider.close()
+            self.decider = None
         if self.guide is not None:
             self.guide.close()
             self.guide = None
