@@ -501,3 +501,15 @@ def test_run_twin_serves_until_stopped():
         stop.set()
         thread.join(5)
     assert not thread.is_alive()
+
+
+
+def test_the_twins_ledger_keeps_the_newest_datagrams_only(monkeypatch):
+    """A twin that runs for hours inside the window keeps a bounded ledger and lag record (the newest LEDGER_SIZE)."""
+    from usdemo.sim.devices import netft
+
+    monkeypatch.setattr(netft, "LEDGER_SIZE", 20)
+    with rig() as (twin, dev):
+        record(dev, 400)  # 40 datagrams of 10 records at least
+        assert wait_for(lambda: twin.lateness_ns().size == 20)
+        assert len(twin.ledger) <= 20

@@ -18,6 +18,8 @@ driver's counters exactly.
 
 from __future__ import annotations
 
+import collections
+
 import dataclasses
 import heapq
 import http.server
@@ -47,6 +49,7 @@ from usdemo.sim.devices.faults import Faults
 from usdemo.sim.devices.scan import SimulatedScan
 
 SATURATED = 0x80020000  # error summary + saturation or A/D error
+LEDGER_SIZE = 100_000  # datagrams the twin remembers (ledger, lateness): the newest; older ones are dropped
 _INT32 = (-(1 << 31), (1 << 31) - 1)
 
 
@@ -112,9 +115,11 @@ class NetFTTwin:
         self._boots = [_Boot(origin_s=-self.faults.clock_offset_s / self._speed)]
         self._bias = np.zeros(6, dtype=np.int64)
         self._lock = threading.Lock()
-        self._ledger: list[Sent] = []
+        # the newest LEDGER_SIZE datagrams (as the IMU twin keeps its log): a twin that runs for hours
+        # inside the window must not grow without end
+        self._ledger: collections.deque[Sent] = collections.deque(maxlen=LEDGER_SIZE)
         self._commands: list[tuple[int, int, tuple[str, int], int]] = []
-        self._lateness_ns: list[int] = []
+        self._lateness_ns: collections.deque[int] = collections.deque(maxlen=LEDGER_SIZE)
         self._heap: list = []
         self._counter = 0
         self._held: tuple | None = None
@@ -442,16 +447,19 @@ class NetFTTwin:
                 kind = "lost"
             # Into the ledger before the bytes leave: a reader that counts the datagram
             # must find it there, however late this thread runs again.
+            entry = Sent(kind, addr, rdt, now)
             with self._lock:
-                index = len(self._ledger)
-                self._ledger.append(Sent(kind, addr, rdt, now))
+                self._ledger.append(entry)
             if kind == "lost":
                 continue
             try:
                 self._udp.sendto(payload, addr)
             except OSError:  # the client's port is gone
                 with self._lock:
-                    self._ledger[index] = Sent("lost", addr, rdt, now)
+                    for i in range(len(self._ledger) - 1, -1, -1):  # it is among the newest
+                        if self._ledger[i] is entry:
+                            self._ledger[i] = Sent("lost", addr, rdt, now)
+                            break
 
 
 def run_twin(
