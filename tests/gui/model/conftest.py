@@ -37,3 +37,16 @@ def study(made_study, tmp_path) -> Study:
     root = tmp_path / "study"
     shutil.copytree(made_study, root)
     return Study.open(root)
+
+
+@pytest.fixture
+def shown_guide_view(qtbot, study):
+    """The Guide view on the study, shown at the window's size and exposed."""
+    from usdemo.gui.model.guide_view import GuideView
+
+    view = GuideView(study)
+    qtbot.addWidget(view)
+    view.resize(1280, 800)
+    view.show()
+    qtbot.waitExposed(view)
+    return view

@@ -43,12 +43,8 @@ def test_the_candidate_cloud_is_one_image_drawn_within_a_few_ms(qtbot):
     assert statistics.median(cpu) < 0.015, f"{1e3 * statistics.median(cpu):.1f} ms of GUI-thread CPU per cloud"
 
 
-def test_a_burst_of_decisions_is_drawn_once_into_every_panel(qtbot, study):
-    view = GuideView(study)
-    qtbot.addWidget(view)
-    view.resize(1280, 800)
-    view.show()
-    qtbot.waitExposed(view)
+def test_a_burst_of_decisions_is_drawn_once_into_every_panel(qtbot, shown_guide_view):
+    view = shown_guide_view
     made = _decisions(30)
     # What a busy GUI thread finds queued: 30 decisions at once. It draws the newest; none is drawn twice.
     for i, (d, image) in enumerate(made):
@@ -216,14 +212,10 @@ def test_a_guidance_process_that_dies_says_so_in_one_line(qtbot, study, make_tab
     assert view.worker is None and not _children()
 
 
-def test_live_decisions_keep_the_axes_still(qtbot, study):
+def test_live_decisions_keep_the_axes_still(shown_guide_view):
     """An axis whose range changes rebuilds its ticks at the next paint: most of a plot's cost to the GUI thread.
     Live, the timeline's decision axis moves in steps, the force bars' range only when a bar leaves it."""
-    view = GuideView(study)
-    qtbot.addWidget(view)
-    view.resize(1280, 800)
-    view.show()
-    qtbot.waitExposed(view)
+    view = shown_guide_view
     ranges = {"timeline": set(), "forces": set()}
     for i, (d, image) in enumerate(_decisions(30, n=200)):
         view._live_step(Progress("step", step=i + 1, result=d, detail=(image, decision_view(d))))

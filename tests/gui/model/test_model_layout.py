@@ -92,17 +92,11 @@ def test_a_recording_with_empty_force_and_pose_says_so_over_its_plots(qtbot, stu
     tab.shutdown()
 
 
-def test_the_guide_views_plots_keep_their_units_even_empty(qtbot, study):
+def test_the_guide_views_plots_keep_their_units_even_empty(shown_guide_view):
     """No automatic "(x0.001)" rescaling on any plot of the Guide view: an empty plot showed one at +-400."""
     import pyqtgraph as pg
 
-    from usdemo.gui.model.guide_view import GuideView
-
-    view = GuideView(study)
-    qtbot.addWidget(view)
-    view.resize(1280, 800)
-    view.show()
-    qtbot.waitExposed(view)
+    view = shown_guide_view
     plots = view.findChildren(pg.PlotWidget)
     assert len(plots) >= 5
     for plot in plots:
