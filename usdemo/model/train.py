@@ -276,7 +276,7 @@ def _validate(model, data: PreparedData, split: Split, settings, ctx, cfg, stop,
 
 
 @torch.no_grad()
-def pair_ranking(model, data: PreparedData, rows, settings, seed: int, batch: int = 64) -> float:
+def pair_ranking(model, data: PreparedData, rows, settings, seed: int, batch: int = 64, pairs=None) -> float:
     """How often the model ranks two moves from one image the way their labels do.
 
     For every anchor frame of ``rows`` two partners within the guidance bound are drawn
@@ -284,11 +284,12 @@ def pair_ranking(model, data: PreparedData, rows, settings, seed: int, batch: in
     the other to a bad one, the pair counts as ranked when the good one's log-odds is the
     higher (ties count half). Demonstrations only: no phantom truth. Returns the share of
     ranked pairs (0.5: the model cannot tell the moves apart), NaN without such pairs.
+    ``pairs``: the ranked MoveDataset those draws make, when the caller keeps it across epochs.
     """
     if len(rows) == 0 or getattr(model, "variant", None) == IMAGE_ONLY:
         return math.nan
     model.eval()
-    ds = data.pairs(rows, seed, stay=0.0, ranked=True)
+    ds = pairs if pairs is not None else data.pairs(rows, seed, stay=0.0, ranked=True)
     ranked = counted = 0.0
     for start in range(0, len(ds), batch):
         s, p, f, y, _a, p0, f0 = ds.__getitems__(np.arange(start, min(len(ds), start + batch)))
@@ -426,14 +427,14 @@ def _checkpoint(model, optimizer, settings, cfg, ctx, frames, norm, split_info, 
 
 
 def _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers, folder, frames, norm, split_info,
-                     variant, global_epoch, stage, train_accuracy=math.nan, val_set=None):
+                     variant, global_epoch, stage, train_accuracy=math.nan, val_set=None, rank_set=None):
     """Score the stage's starting model on validation and keep it as the first best (epoch 0);
     ``train_accuracy`` is the one measured when that model was trained."""
     val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers, val_set)
     if not val:
         return None
     if variant != IMAGE_ONLY:
-        val["val_ranking"] = pair_ranking(model, data, split.val, settings, cfg.seed + 2)
+        val["val_ranking"] = pair_ranking(model, data, split.val, settings, cfg.seed + 2, pairs=rank_set)
     row = {"global_epoch": global_epoch, "stage": stage, "epoch": 0, "train_loss": math.nan,
            "train_accuracy": float(train_accuracy), "lr": optimizer.param_groups[0]["lr"], "seconds": 0.0, "samples_per_s": math.nan,
            **val}
@@ -503,6 +504,9 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
             stage_train = (data.pairs(split.train, cfg.seed, cfg.stay_fraction, cfg.objective == "move-rank")
                            if moves else train_set)
             stage_val = data.pairs(split.val, cfg.seed + 1, cfg.stay_fraction) if moves and len(split.val) else None
+            # the validation pairs that move ranking scores: drawn once a stage, not every epoch
+            rank_set = (data.pairs(split.val, cfg.seed + 2, stay=0.0, ranked=True)
+                        if variant != IMAGE_ONLY and len(split.val) else None)
             if restore is None:
                 best = None
             train_model = model
@@ -521,7 +525,7 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                                else (load_checkpoint(cfg.init_from).get("metrics") or {})).get("train_accuracy", math.nan)
                 best = yield from _start_candidate(model, optimizer, data, split, settings, ctx, cfg, workers, folder,
                                                    frames, norm, split_info, variant, global_epoch, stage, start_train,
-                                                   stage_val)
+                                                   stage_val, rank_set)
             since_best = 0
             for epoch in range(first, n_epochs):
                 if (cfg.patience and si == len(stages) - 1 and best is not None and since_best >= cfg.patience):
@@ -545,7 +549,7 @@ def fit(config: TrainConfig, stop=None, prepared: PreparedData | None = None, op
                     return result
                 val, _ = yield from _validate(model, data, split, settings, ctx, cfg, None, workers, stage_val)
                 if val and variant != IMAGE_ONLY:
-                    val["val_ranking"] = pair_ranking(model, data, split.val, settings, cfg.seed + 2)
+                    val["val_ranking"] = pair_ranking(model, data, split.val, settings, cfg.seed + 2, pairs=rank_set)
                 global_epoch += 1
                 last_row = {"global_epoch": global_epoch, "stage": stage, "epoch": epoch + 1,
                             "train_loss": summary["loss"], "train_accuracy": summary["accuracy"],
