@@ -5,3 +5,33 @@ import tempfile
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 # Tests never touch the user's real settings (recent studies and the like).
 os.environ["USDEMO_CONFIG_DIR"] = tempfile.mkdtemp(prefix="usdemo-test-config-")
+
+import faulthandler
+import sys
+
+import pytest
+
+# pytest-timeout's watchdog is a Python thread: a test that blocks while holding the GIL (a C
+# call into Qt that waits on a thread needing Python) starves it, and the worker hangs with no
+# word. faulthandler's timer is a C thread that needs no GIL: past pytest-timeout's limit it
+# prints every thread's stack and ends the worker, so the run fails in minutes, saying where.
+HARD_LIMIT_S = 420
+EXIT_LIMIT_S = 120  # after the last test: a worker that cannot exit (a thread or a child it waits on)
+
+
+def _arm(seconds):
+    faulthandler.dump_traceback_later(seconds, exit=True, file=sys.__stderr__)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _arm(HARD_LIMIT_S)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_sessionfinish(session, exitstatus):
+    _arm(EXIT_LIMIT_S)  # never cancelled: the process ends before it fires unless it hangs
