@@ -140,6 +140,25 @@ def eval_tables(doc: dict) -> list[str]:
     return out
 
 
+def good_view_rows(doc: dict) -> dict:
+    return {r["method"]: r for r in (doc.get("good_views") or {}).get("summary", [])}
+
+
+def good_view_table(doc: dict) -> list[str]:
+    rows = good_view_rows(doc)
+    if not rows:
+        return []
+    n = len(doc["good_views"]["starts"])
+    subjects = len({s["subject"] for s in doc["good_views"]["starts"]})
+    out = [f"{n} probes already in a good view on {subjects} held-out subjects (a good demonstrated view, the same "
+           "unreported slide as the bad starts, q* >= 0.5): one decision each, executed once with the hand's noise. "
+           "Rates with Wilson 95 % intervals.", "",
+           "| method | said stay | view still good after the step | median q* after |", "|---|---|---|---|"]
+    for label, r in rows.items():
+        out.append(f"| {label} | {ci(r['stay'])} | {ci(r['still_good'])} | {num(r['median_q_after'], 2)} |")
+    return out + [""]
+
+
 def targets(doc: dict, timing: dict | None) -> list[str]:
     lines = []
     if timing:
@@ -176,6 +195,13 @@ def targets(doc: dict, timing: dict | None) -> list[str]:
         lines.append(f"- {m['method']}: success {pct(s_rate)} of {m['reachable']['n']} reachable starts (target >= 80 %: "
                      f"{verdict(s_rate >= 0.8)}); above every floor (stay, random, random-accept) by McNemar p < 0.05: "
                      f"{verdict(above)}; oracle {pct(o_rate)} (target within 10 points: {verdict(o_rate - s_rate <= 0.10)}).")
+    good = good_view_rows(doc)
+    for m in model_methods(doc):
+        g = good.get(m["method"])
+        if g is not None:
+            lines.append(f"- {m['method']} on a probe already in a good view: stay {ci(g['stay'])} of "
+                         f"{g['stay']['n']} decisions (target >= 90 %: {verdict((g['stay']['rate'] or 0.0) >= 0.9)}); "
+                         f"the view still good after the step {ci(g['still_good'])}.")
     return lines
 
 
@@ -372,6 +398,10 @@ state: {success}. Every phantom call is in `usdemo/guide/phantom_env.py`.
   McNemar's exact test. Also reported: the step a success first reached a good image, per
   start kind and subject, the Spearman correlation of Q with q* over each decision's
   candidates, how many decisions moved the probe. Same seed, same result.
+- **Good views**: a probe already in a good view (a good demonstrated view with the same
+  unreported slide, q* >= 0.5) must be left where it is. Each method makes one decision
+  there and the hand executes it once: how often it said stay, and how often the view was
+  still good after that step.
 """
 
 
@@ -399,6 +429,8 @@ def guidance_md(doc: dict, timing: dict | None) -> str:
              f"run of the script {doc['seconds'] / 60:.1f} minutes (folds finished earlier are read back).", "",
              "### Targets", "", *targets(doc, timing), "", "### What the numbers say", "", *findings(doc), "",
              "### Every method on the same starts", "", *eval_tables(doc)]
+    if good_view_rows(doc):
+        lines += ["### On a good view already", "", *good_view_table(doc)]
     if timing:
         lines += ["## Decision time (`bench/guidance.py`)", "",
                   f"CPU time of one process on one thread, medians of {timing['inputs']['repeats']} "

@@ -34,12 +34,12 @@ from _common import ROOT, git_commit  # noqa: E402  (this checkout's usdemo firs
 from results import trained_by  # noqa: E402
 
 from usdemo import __version__  # noqa: E402
-from usdemo.guide.closed_loop import EvalConfig, guide_eval, summarize  # noqa: E402
+from usdemo.guide.closed_loop import EvalConfig, good_views_summary, guide_eval, summarize  # noqa: E402
 from usdemo.guide.geometry import Bound  # noqa: E402
 from usdemo.jobs import run_to_end  # noqa: E402
 from usdemo.sim.version import phantom_version  # noqa: E402
 
-QUICK = {"starts_per_subject": 3, "steps": 2, "samplers": ["paper:100", "cem:100"], "reach_n": 200, "frame_size": (48, 48),
+QUICK = {"starts_per_subject": 3, "good_starts_per_subject": 2, "steps": 2, "samplers": ["paper:100", "cem:100"], "reach_n": 200, "frame_size": (48, 48),
          "variants": ["net4"], "demo_seconds": 30.0}
 
 
@@ -87,7 +87,7 @@ def inputs(args) -> dict:
     return {"starts_per_subject": args.starts_per_subject, "steps": args.steps, "samplers": list(args.samplers),
             "variants": list(args.variants), "n": args.n, "bound_deg": args.bound_deg, "bound_force": args.bound_force,
             "seed": args.seed, "reach_n": args.reach_n, "frame_size": list(args.frame_size),
-            "demo_seconds": args.demo_seconds}
+            "demo_seconds": args.demo_seconds, "good_starts_per_subject": args.good_starts_per_subject}
 
 
 def run_fold(args, fold: dict) -> dict:
@@ -101,7 +101,7 @@ def run_fold(args, fold: dict) -> dict:
                      subjects=subjects, starts=args.starts_per_subject * len(subjects), steps=args.steps,
                      samplers=tuple(args.samplers), n=args.n, bound=Bound(args.bound_deg, args.bound_force),
                      seed=args.seed, frame_size=tuple(args.frame_size), reach_n=args.reach_n,
-                     demo_seconds=args.demo_seconds)
+                     demo_seconds=args.demo_seconds, good_starts=args.good_starts_per_subject * len(subjects))
     t0 = time.perf_counter()
     last = [0.0]
 
@@ -134,6 +134,10 @@ def merged(results: list[dict], variants: list[str], samplers: list[str]) -> dic
     for s in samplers:
         compare += [(name("net4", s), name(v, s)) for v in variants if v != "net4" and "net4" in variants]
     summary = summarize(starts, records, described, compare)
+    good = [s | {"fold": r["fold"]["run"]} for r in results for s in (r.get("good_views") or {}).get("starts", [])]
+    good_records = {label: [rec for r in results for rec in r["good_views"]["records"][label]] for label in labels} if good else {}
+    summary["good_views"] = {"starts": good, "records": good_records,
+                             "summary": good_views_summary(good, good_records) if good else []}
     return {"starts_detail": starts, **summary,
             "records": {k: [{f: v for f, v in r.items() if f != "seconds"} for r in rs] for k, rs in records.items()}}
 
@@ -155,6 +159,8 @@ def main(argv=None) -> int:
                     help="rendered frame size: the study's (the models saw frames of this size)")
     ap.add_argument("--demo-seconds", type=float, default=120.0,
                     help="length of the demonstration whose good views the starts spoil, per subject")
+    ap.add_argument("--good-starts-per-subject", type=int, default=6,
+                    help="probes already in a good view per subject: one decision each (should be stay)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="+", metavar="RUN", default=None,

@@ -153,3 +153,18 @@ def test_sampler_specs():
     assert parse_sampler_spec("paper", 1000) == ("paper", 1000)
     with pytest.raises(ConfigError, match="whole number"):
         parse_sampler_spec("cem:lots", 1000)
+
+
+def test_good_views_are_good_and_a_method_that_holds_still_keeps_them(env, tiny_run):
+    start = env.good_start(np.random.default_rng([3, 1]))
+    assert env.q_star(start) >= 0.5 and start.kind == "good"
+    result = run_to_end(guide_eval(_cfg(tiny_run, starts=1, good_starts=4)))
+    good = result["good_views"]
+    assert len(good["starts"]) == 4 and all(s["q_start"] >= 0.5 for s in good["starts"])
+    rows = {r["method"]: r for r in good["summary"]}
+    assert set(rows) == {m["method"] for m in result["methods"]}
+    assert rows["stay"]["stay"]["rate"] == 1.0 and rows["stay"]["stay"]["n"] == 4
+    assert rows["random"]["stay"]["rate"] == 0.0  # one uniform move, always taken
+    # the oracle moves only for a better q*: wherever it moved, q* was higher without the hand's noise; the rates
+    # carry their intervals
+    assert all(r["stay"]["ci95"] is not None and 0.0 <= r["still_good"]["rate"] <= 1.0 for r in rows.values())

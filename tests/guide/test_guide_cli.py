@@ -157,3 +157,14 @@ def test_a_frame_gets_the_same_proposal_whatever_frames_are_asked_with_it(tiny_r
     same = [d for d in json.loads(together.read_text())["decisions"] if d["frame"] == 12][0]
     for key in ("current", "proposed", "accepted", "evaluations"):
         assert same[key] == one[key]
+
+
+def test_guide_eval_says_how_often_a_good_view_is_left_alone(tiny_run, tmp_path, capsys):
+    out = tmp_path / "e.json"
+    rc = main(["guide-eval", str(tiny_run / "best.pt"), "--subjects", "5", "--starts", "1", "--steps", "2",
+               "--n", "20", "--good-starts", "2", "--json", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "on 2 probes already in a good view, one decision each:" in printed
+    good = json.loads(out.read_text())["good_views"]
+    assert len(good["starts"]) == 2 and {"stay", "random"} <= {g["method"] for g in good["summary"]}

@@ -32,8 +32,10 @@ def test_quick_published_set_end_to_end(tmp_path, capsys):
     assert len(g["folds"]) == 2 and len(g["starts_detail"]) == 12 and g["phantom_version"] and g["commit"]
     assert {"paper:100", "cem:100", "random-accept", "random", "stay"} <= {m["method"] for m in g["methods"]}
     assert all(m["all"]["ci95"] is not None for m in g["methods"])
+    assert len(g["good_views"]["starts"]) == 8 and {r["method"] for r in g["good_views"]["summary"]} == {
+        m["method"] for m in g["methods"]}  # 2 good views per subject, every method
     md = (docs / "guidance.md").read_text()
-    assert "random-accept" in md and "Wilson" in md and "<!-- guidance:begin" in (docs / "performance.md").read_text()
+    assert "random-accept" in md and "Wilson" in md and "On a good view already" in md and "good view: stay" in md and "<!-- guidance:begin" in (docs / "performance.md").read_text()
     # resumed: the guide-eval folds are read back from their cache, the same figures (the ablation's read-back is
     # tests/model/test_cli.py's)
     ablation = next(cache.glob("ablation-*"))

@@ -91,6 +91,8 @@ def add_parsers(sub) -> None:
                    help="phantom subjects to evaluate on; none may have been used to train or choose the model")
     p.add_argument("--starts", type=number(int, low=1), default=100, metavar="N", help="bad starts (default 100)")
     p.add_argument("--steps", type=number(int, low=1), default=10, metavar="N", help="proposals followed per start (default 10)")
+    p.add_argument("--good-starts", type=number(int, low=0), default=30, metavar="N",
+                   help="probes already in a good view: one decision each, which should be stay (default 30)")
     p.add_argument("--sampler", nargs="+", default=["cem"], metavar="NAME[:N]",
                    help="sampler(s) to compare, each with its own N if given, e.g. paper cem:200 (default cem)")
     _bound_options(p)
@@ -207,7 +209,7 @@ def guide_eval(args) -> int:
 
     cfg = EvalConfig(checkpoint=_checkpoint(args.checkpoint), subjects=tuple(args.subjects), starts=args.starts,
                      steps=args.steps, samplers=tuple(args.sampler), n=args.n, bound=_bound(args), seed=args.seed,
-                     margin=_margin(args))
+                     margin=_margin(args), good_starts=args.good_starts)
     result = run_in_terminal(job(cfg), desc="guide-eval", unit="start")
     if result is None:
         return 130
@@ -220,6 +222,12 @@ def guide_eval(args) -> int:
         print(f"{m['method']:<16}{_pct(m['success_rate']):>9}{_pct(m['success_rate_all']):>7}{_num(m['median_steps']):>7}"
               f"{_pct(k['pose']['success_rate']):>7}{_pct(k['force']['success_rate']):>7}{_pct(k['both']['success_rate']):>7}"
               f"{m['evaluations_per_decision']:>8.0f}{_num(rho, 2):>7}")
+    good = result["good_views"]["summary"]
+    if good:
+        print(f"\non {len(result['good_views']['starts'])} probes already in a good view, one decision each:")
+        print(f"{'method':<16}{'stay':>9}{'still good':>12}")
+        for g in good:
+            print(f"{g['method']:<16}{_pct(g['stay']['rate']):>9}{_pct(g['still_good']['rate']):>12}")
     _write_json(args.json, result)
     return 0
 

@@ -20,7 +20,14 @@ state within the steps' total bound (``steps`` times the angle and force bounds)
 from the start, at the start's actual (unreported) slide and with no execution noise,
 found by a cross-entropy search on q* (``reach_n`` evaluations) refined around its best.
 A start is reachable when that best q* >= 0.5; every start's best q* is reported, and
-rates are given over the reachable starts and over all. Rates carry Wilson 95 %
+rates are given over the reachable starts and over all.
+
+*Good views* (``good_starts``): a probe already in a good view (a good demonstrated view
+with the same unreported slide, q* >= 0.5) must be left there. Each method makes one
+decision from it and the hand executes it once; reported per method: how often it said
+stay, and how often the view was still good after that step.
+
+Rates carry Wilson 95 %
 intervals; methods are compared on the same starts with McNemar's exact test
 (:func:`summarize`).
 """
@@ -74,6 +81,7 @@ class EvalConfig:
     demo_seconds: float = 120.0
     more_checkpoints: tuple[str, ...] = ()  # other models trained on the same subjects, evaluated on the same starts
     margin: MarginRule | None = None  # the accept rule's margin for the model's methods (None: its defaults, seeded by seed)
+    good_starts: int = 0  # probes already in a good view (subjects in turn): one decision each, stay or move
 
     def margin_rule(self) -> MarginRule:
         return self.margin if self.margin is not None else MarginRule(seed=self.seed)
@@ -188,6 +196,33 @@ def _run_one(method: _Method, env: PhantomEnv, start, steps: int, seed_key, exec
     record.update(success_rule(trace, env.THRESHOLD))
     record["q_trace"] = [round(v, 4) for v in trace]
     return record
+
+
+def _good_view_one(method: _Method, env: PhantomEnv, state, seed_key) -> dict:
+    """One decision from a good view, executed once: did the method stay, and is the view still good?"""
+    exec_rng = np.random.default_rng([*seed_key, 29])
+    samp_rng = np.random.default_rng([*seed_key, 41, sum(map(ord, method.label))])
+    if method.guide is None:
+        stayed, target = True, (state.quat_wxyz, state.wrench)
+    else:
+        image = env.render(state) if isinstance(method.guide.scorer, ModelScorer) else None
+        d = method.guide.decide(image, state.quat_wxyz, state.wrench, context=(env, state), rng=samp_rng)
+        stayed, target = not d.accepted, (d.proposed.quat_wxyz, d.proposed.wrench)
+    after = env.execute(state, target[0], target[1], exec_rng)
+    return {"stayed": bool(stayed), "q_after": round(env.q_star(after), 4)}
+
+
+def good_views_summary(starts: list[dict], records: dict[str, list[dict]], threshold: float = PhantomEnv.THRESHOLD) -> list[dict]:
+    """Per method, over probes already in a good view: how often it said stay, and how often the view was still
+    good (q* >= threshold) after its one step; Wilson intervals."""
+    out = []
+    everyone = np.ones(len(starts), dtype=bool)
+    for label, rs in records.items():
+        stayed = np.array([r["stayed"] for r in rs], dtype=bool)
+        kept = np.array([r["q_after"] >= threshold for r in rs], dtype=bool)
+        out.append({"method": label, "stay": _rate(stayed, everyone), "still_good": _rate(kept, everyone),
+                    "median_q_after": float(np.median([r["q_after"] for r in rs])) if rs else None})
+    return out
 
 
 def success_rule(trace, threshold: float = PhantomEnv.THRESHOLD) -> dict:
@@ -321,6 +356,18 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
                        "slide_mm": [round(float(v), 3) for v in start.offset_mm], **reach})
         yield Progress("step", stage="closed loop", step=j + 1, steps=cfg.starts,
                        message=f"{sum(s['reachable'] for s in starts)} of {j + 1} starts reachable")
+    good_starts, good_rows = [], {m.label: [] for m in methods}
+    for j in range(cfg.good_starts):
+        if should_stop(stop):
+            yield Progress("stopped", step=j, steps=cfg.good_starts, message=f"stopped after {j} good views")
+            return None
+        env = envs[cfg.subjects[j % len(cfg.subjects)]]
+        start = env.good_start(np.random.default_rng([cfg.seed, j, 13]))
+        for m in methods:
+            good_rows[m.label].append(_good_view_one(m, env, start, (cfg.seed, j, 1)))
+        good_starts.append({"start": j, "subject": env.pseudonym, "q_start": round(env.q_star(start), 4)})
+        yield Progress("step", stage="good views", step=j + 1, steps=cfg.good_starts,
+                       message=f"{j + 1} of {cfg.good_starts} good views")
     described = [{"method": m.label, "sampler": m.sampler, "n": m.n, "scorer": m.scorer, "model": m.model}
                  for m in methods]
     model_methods = [m.label for m in methods if m.scorer == "model"]
@@ -339,6 +386,8 @@ def guide_eval(cfg: EvalConfig, stop=None, keep_traces: bool = False):
                          f"{PhantomEnv.THRESHOLD}"),
         "success": "q* >= 0.5 after the last step and the one before",
         **summary, "starts_detail": starts, "seconds": round(time.perf_counter() - t0, 3),
+        "good_views": {"starts": good_starts, "records": good_rows,
+                       "summary": good_views_summary(good_starts, good_rows) if good_starts else []},
         "records": {label: [{k: v for k, v in r.items() if k not in ("seconds", "q_trace")} |
                             {"seconds": [round(x, 5) for x in r["seconds"]]} for r in rs] for label, rs in rows.items()},
     }

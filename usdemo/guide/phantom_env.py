@@ -131,6 +131,17 @@ class PhantomEnv:
                 return state
         raise ConfigError(f"could not make a bad {kind} start on {self.pseudonym} in {tries} tries")
 
+    def good_start(self, rng: np.random.Generator, tries: int = 200) -> TrueState:
+        """A good view as a probe may already hold it: a good demonstrated view (q* >= GOOD_ANCHOR_Q) with the
+        same unreported slide as :meth:`start`'s, kept only while q* stays >= THRESHOLD."""
+        quats, wrenches, offsets = self._anchors
+        for _ in range(tries):
+            i = int(rng.integers(len(quats)))
+            state = TrueState(quats[i].copy(), wrenches[i].copy(), offsets[i] + rng.normal(0.0, SLIDE_MM, 2), "good")
+            if self.q_star(state) >= self.THRESHOLD:
+                return state
+        raise ConfigError(f"could not make a good start on {self.pseudonym} in {tries} tries")
+
     def execute(self, state: TrueState, quat_wxyz, wrench, rng: np.random.Generator, noise: bool = True) -> TrueState:
         """Move to the proposal as a hand does (no noise where ``noise`` is False)."""
         target_q, target_w = np.asarray(quat_wxyz, dtype=np.float64), np.asarray(wrench, dtype=np.float64)
