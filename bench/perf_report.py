@@ -276,6 +276,24 @@ def live_section(report: dict) -> list[str]:
 CRASH_GOAL_MS = 1000.0  # p99 of what a SIGKILL loses, with two CPU-bound processes beside
 
 
+def training_section(report: dict) -> list[str]:
+    """One training of the CPU default (bench/one_training.py)."""
+    st, c, m = report["study"], report["config"], report["machine"]
+    v = report.get("validation") or {}
+    out = ["### One training of the CPU default (`bench/one_training.py`)", "",
+           f"`{report['command']}` on bench/results.py's study ({st['recordings']} simulated subjects x {st['seconds']:g} s "
+           f"at {st['video_fps']:g} fps, merged votes; {st['validation']} chooses the checkpoint), commit "
+           f"{report['commit'][:7]}{' (dirty)' if report.get('dirty') else ''}, {m['cpus']} CPUs, load "
+           f"{m['load_before'][0]:g} before and {m['load_after'][0]:g} after:", "",
+           f"- {c['backbone']} at {c['image_size'] or 'its default size'}, {c['warm_start_epochs']} warm-start + "
+           f"{c['epochs']} joint epochs, checkpoint chosen by {c['select']}: {report['seconds'] / 60:.1f} minutes "
+           f"(target <= {report['target_s'] / 60:.0f}: {'met' if report['met'] else 'missed'}).",
+           f"- Chosen: {report.get('best_epoch')}, validation balanced accuracy "
+           f"{v.get('val_balanced_accuracy', float('nan')):.3f}" + (f", move ranking {v['val_ranking']:.3f}"
+                                                                   if v.get("val_ranking") is not None else "") + "."]
+    return out
+
+
 def crash_section(report: dict) -> list[str]:
     m, inp = report["machine"], report["inputs"]
     loads = m.get("load_avg_per_trial") or [m["load_avg"][0]]
@@ -314,6 +332,9 @@ def main() -> int:
     crash = args.results / "crash-loss.json"
     if crash.exists():
         lines += crash_section(json.loads(crash.read_text())) + [""]
+    training = args.results / "one-training.json"
+    if training.exists():
+        lines += training_section(json.loads(training.read_text())) + [""]
     live = args.results / "live-guidance.json"
     if live.exists():
         lines += live_section(json.loads(live.read_text())) + [""]
