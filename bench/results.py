@@ -322,7 +322,8 @@ def main(argv=None) -> int:
                      "momentum": cfg.momentum, "labels": cfg.labels, "folds": args.folds, "seeds": args.seeds,
                      "scheme": "kfold", "variants": ["image", *args.variants], "random_split": args.random_split,
                      "val_share_of_training_subjects": 0.2,
-                     "checkpoint": "best validation balanced accuracy, the warm start (epoch 0) among the candidates",
+                     "checkpoint": ("best validation move ranking (then balanced accuracy)" if args.select == "ranking"
+                                    else "best validation balanced accuracy") + ", the warm start (epoch 0) among the candidates",
                      "branch_lr_scale": args.branch_lr_scale, "branch_init": args.branch_init,
                      "select": args.select, "patience": args.patience,
                      "model_seconds_sum": round(trained_s, 1)},

@@ -184,7 +184,11 @@ def markdown(doc) -> str:
         "subject is scored against those votes and against the phantom's truth.",
         f"- **Split**: grouped {t['folds']}-fold by subject, so every subject is held out exactly once; in each fold "
         f"{t['val_share_of_training_subjects']:.0%} of the training subjects are set aside as validation, and each "
-        "model's checkpoint is the epoch with the best validation balanced accuracy. The test subjects are scored once.",
+        "model's checkpoint is the epoch with the best validation "
+        + ("move ranking (how often two demonstrated moves from one image are ranked as their labels are; "
+           "`--select ranking`), then balanced accuracy" if t.get("select") == "ranking" else "balanced accuracy")
+        + (f", with early stopping after {t['patience']} epochs without a better one" if t.get("patience") else "")
+        + ". The test subjects are scored once.",
         f"- **Models** ({', '.join(_title(m) for m in models)}, as the paper defines Net1-Net4): the CPU preset "
         f"(`--backbone {t['backbone']}`, {t['image_size']}x{t['image_size']}, from scratch). Per fold and seed one "
         f"image-only classifier is trained {t['warm_start_epochs']} epoch(s) (the paper's warm start); every model "

@@ -189,12 +189,14 @@ class _ByForce(torch.nn.Module):
 
     variant = "net4"
 
-    def __init__(self, sign: float):
+    def __init__(self, sign: float, image_weight: float = 0.0):
         super().__init__()
-        self.sign = sign
+        self.sign, self.image_weight = sign, image_weight
 
     def forward(self, image, pose, wrench, pose_now=None, wrench_now=None):
-        z = self.sign * wrench[:, 2]
+        seen = image.float().mean(dim=(1, 2, 3))
+        seen = seen.repeat(len(wrench) // len(seen))  # a ranked batch carries each image once for its two moves
+        z = self.sign * wrench[:, 2] + self.image_weight * seen
         return torch.stack([torch.zeros_like(z), z], dim=1)
 
 
@@ -212,6 +214,10 @@ def test_pair_ranking_counts_two_moves_of_one_image_ranked_as_their_labels(study
     wrong = pair_ranking(_ByForce(-1.0), data, rows, settings, seed=0)
     flat = pair_ranking(_ByForce(0.0), data, rows, settings, seed=0)
     assert right == 1.0 and wrong == 0.0 and flat == 0.5
+    # a move's effect far below the spread of Q across frames is no ranking: a tie (0.5), not the sign of its last digits
+    nearly_flat = pair_ranking(_ByForce(1e-5, image_weight=50.0), data, rows, settings, seed=0)
+    clear = pair_ranking(_ByForce(1.0, image_weight=50.0), data, rows, settings, seed=0)
+    assert nearly_flat == 0.5 and clear > 0.9
 
 
 def test_select_ranking_chooses_on_the_ranking_first():

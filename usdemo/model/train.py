@@ -44,6 +44,7 @@ from usdemo.model.metrics import classification_metrics, jsonable, scored_report
 from usdemo.model.network import IMAGE_ONLY, MOVE_INPUTS, build_model, load_pretrained_features
 from usdemo.model.pairs import MoveDataset, pair_table
 from usdemo.model.progress import Progress
+from usdemo.model.sensitivity import FLAT_RATIO
 from usdemo.model.sensitivity import on_rows as sensitivity_on_rows
 from usdemo.model.splits import Split, make_split
 
@@ -282,29 +283,36 @@ def pair_ranking(model, data: PreparedData, rows, settings, seed: int, batch: in
     For every anchor frame of ``rows`` two partners within the guidance bound are drawn
     from its recording (usdemo.model.pairs, no stays); where one leads to a good frame and
     the other to a bad one, the pair counts as ranked when the good one's log-odds is the
-    higher (ties count half). Demonstrations only: no phantom truth. Returns the share of
-    ranked pairs (0.5: the model cannot tell the moves apart), NaN without such pairs.
-    ``pairs``: the ranked MoveDataset those draws make, when the caller keeps it across epochs.
+    higher. Two log-odds closer than FLAT_RATIO x their spread over these pairs (the
+    resolution below which usdemo.model.sensitivity calls a model flat) are a tie and count
+    half, so a model whose Q does not depend on the move scores 0.5 however its last digits
+    fall. Demonstrations only: no phantom truth. Returns the share of ranked pairs (0.5:
+    the model cannot tell the moves apart), NaN without such pairs. ``pairs``: the ranked
+    MoveDataset those draws make, when the caller keeps it across epochs.
     """
     if len(rows) == 0 or getattr(model, "variant", None) == IMAGE_ONLY:
         return math.nan
     model.eval()
     ds = pairs if pairs is not None else data.pairs(rows, seed, stay=0.0, ranked=True)
-    ranked = counted = 0.0
+    gaps, every = [], []
     for start in range(0, len(ds), batch):
         s, p, f, y, _a, p0, f0 = ds.__getitems__(np.arange(start, min(len(ds), start + batch)))
         s = settings.images(s)
         p, f, p0, f0 = (t.to(settings.device) for t in (p, f, p0, f0))
-        with settings.autocast():
+        with torch.no_grad(), settings.autocast():
             logits = model(s, p, f, p0, f0).float()  # a paper model ignores the state now
-        z = logits[:, 1] - logits[:, 0]
+        z = (logits[:, 1] - logits[:, 0]).cpu()
+        every.append(z)
         half = len(z) // 2
-        ya, yb = y[:half].to(z.device), y[half:].to(z.device)
+        ya, yb = y[:half], y[half:]
         differ = ya != yb
-        d = torch.where(ya > yb, 1.0, -1.0) * (z[:half] - z[half:])
-        ranked += float(((d > 0).float() + 0.5 * (d == 0).float())[differ].sum())
-        counted += float(differ.sum())
-    return ranked / counted if counted else math.nan
+        gaps.append((torch.where(ya > yb, 1.0, -1.0) * (z[:half] - z[half:]))[differ])
+    d = torch.cat(gaps) if gaps else torch.zeros(0)
+    if not len(d):
+        return math.nan
+    resolution = FLAT_RATIO * float(torch.cat(every).std()) if sum(map(len, every)) > 1 else 0.0
+    ranked = float((d > resolution).sum()) + 0.5 * float((d.abs() <= resolution).sum())
+    return ranked / len(d)
 
 
 class _RunFolder:
