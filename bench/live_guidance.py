@@ -334,6 +334,7 @@ def main() -> int:
         print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video, args.tracemalloc)))
         return 0
     runs = []
+    found = git_commit()  # the code that runs, before anything is written
     for backbone in args.backbones:
         hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.beside else None
         try:
@@ -350,6 +351,8 @@ def main() -> int:
         run = json.loads(done.stdout.strip().splitlines()[-1])
         run["cpu_bound_process_beside"] = bool(args.beside)
         run["video"] = args.video or "the app's simulated rig"
+        run["commit"], run["dirty"] = found["commit"], found["dirty"]  # a file keeps runs of several commits
+        run["time_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         runs.append(run)
         d, g, m, e = run["decision_ms"], run["gui_input_latency_ms"], run["rss_mb"], run["event_loop_lateness_ms"]
         w = run["guidance_process_rss_mb"]
@@ -363,7 +366,6 @@ def main() -> int:
         busy = sorted(run["cpu_share_of_a_core"].items(), key=lambda kv: -kv[1])
         print("        share of a core: " + ", ".join(f"{name} {share:.2f}" for name, share in busy if share >= 0.01),
               flush=True)
-    found = git_commit()
     report = {"benchmark": "live_guidance", "commit": found["commit"], "dirty": found["dirty"], "cores": os.cpu_count(),
               "affinity": len(os.sched_getaffinity(0)), "python": platform.python_version(),
               "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "runs": runs}

@@ -246,10 +246,10 @@ def live_section(report: dict) -> list[str]:
     m = report
     out += ["", f"Run of {m['time_utc']}, commit `{m['commit'][:10]}`{' (with uncommitted changes)' if m.get('dirty') else ''}, "
             f"{m['cores']} cores.", ""]
-    out.append("| backbone | CPU hog beside | load (start -> end) | decisions/s | decision p50 / p95 | clicks | "
+    out.append("| backbone | CPU hog beside | commit, time (UTC) | load (start -> end) | decisions/s | decision p50 / p95 | clicks | "
                "click p50 / p95 / max | timer late p95 | memory | guidance process memory | CPU (GUI thread, guidance "
                "process) | torch threads |")
-    out.append("|---|---|---|---|---|---:|---|---:|---|---|---|---:|")
+    out.append("|---|---|---|---|---|---|---:|---|---:|---|---|---|---:|")
     for r in m["runs"]:
         load = max(r["loadavg_start"][0], r["loadavg_end"][0])
         g, e, mem = r["gui_input_latency_ms"], r.get("event_loop_lateness_ms"), r["rss_mb"]
@@ -265,7 +265,9 @@ def live_section(report: dict) -> list[str]:
                   "- (decided in the window's process)")
         share = r.get("cpu_share_of_a_core")
         cpu = (f"{share.get('MainThread', 0):.2f}, {share.get('guidance process', 0):.2f} of a core" if share else "-")
-        out.append(f"| {r['backbone']} | {'yes' if r.get('cpu_bound_process_beside') else 'no'} "
+        when = (f"`{r['commit'][:7]}`{' (dirty)' if r.get('dirty') else ''}, {r['time_utc'][11:16]}"
+                if r.get("commit") else f"`{m['commit'][:7]}` (the file's)")
+        out.append(f"| {r['backbone']} | {'yes' if r.get('cpu_bound_process_beside') else 'no'} | {when} "
                    f"| {r['loadavg_start'][0]:.1f} -> {r['loadavg_end'][0]:.1f} | {rate} "
                    f"| {r['decision_ms']['p50']:.0f} / {r['decision_ms']['p95']:.0f} ms | {r.get('clicks_posted', '-')} "
                    f"| {clicks} | {late} | {memory} | {worker} | {cpu} "
