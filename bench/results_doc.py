@@ -245,6 +245,7 @@ def markdown(doc) -> str:
             + (f", significantly below {', '.join(_title(c['b']) for c in worse)}" if worse else "")
             + f" (Holm over the family; smallest detectable difference in these {len(net4)} comparisons "
             f"{100 * min(_nan(c['detectable_80']) for c in net4):.1f} to {100 * max(_nan(c['detectable_80']) for c in net4):.1f} points)."]
+    lines += sensitivity_section(doc, models)
     lines += force_section(doc, models)
     lines += ceiling_section(doc)
     lines += targets(doc, models)
@@ -259,6 +260,32 @@ def markdown(doc) -> str:
               "subjects the models never saw: they are not comparable one to one. What the phantom makes of force "
               "is set out in docs/phantom.md; whether force helps on real scans is a question for real data.", ""]
     return "\n".join(lines)
+
+
+SENSITIVITY_TARGET = 1 / 3  # issue's target: moving (P, F) by the bound moves the logit by >= a third of its spread
+
+
+def sensitivity_section(doc, models) -> list[str]:
+    """Per model: each run's pose/force sensitivity over its logit spread (usdemo.model.sensitivity)."""
+    ratios = {}
+    for r in doc["rows"]:
+        if r.get("sensitivity") is not None and r.get("sensitivity_spread"):
+            ratios.setdefault(r["model"], []).append(r["sensitivity"] / r["sensitivity_spread"])
+    shown = [m for m in models if m in ratios]
+    if not shown:
+        return []
+    lines = ["", "## Does Q depend on pose and force?", "",
+             "Each run's pose/force sensitivity (usdemo.model.sensitivity, recorded with the run): the mean |change of "
+             "the logit| when only (P, F) moves within the guidance bound, over the spread of the logit across the "
+             "validation frames. Guidance refuses a run below 0.05; the target for every published run is at least "
+             f"{SENSITIVITY_TARGET:.2f}.", "",
+             "| model | runs | median ratio | range | runs >= 1/3 | every run >= 1/3 |", "|---|---|---|---|---|---|"]
+    for m in shown:
+        v = np.array(ratios[m])
+        ok = int((v >= SENSITIVITY_TARGET).sum())
+        lines.append(f"| {_title(m)} | {len(v)} | {np.median(v):.2f} | {v.min():.2f} to {v.max():.2f} | {ok} | "
+                     f"{'**met**' if ok == len(v) else '**missed**'} |")
+    return lines
 
 
 def force_section(doc, models) -> list[str]:

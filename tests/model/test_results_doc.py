@@ -55,3 +55,13 @@ def test_the_generated_page_reads_its_verdicts_off_the_comparisons():
 def test_the_charts_are_drawn_from_the_file(tmp_path, name):
     md, png = results_doc.render(ROOT / "docs" / "results.json", docs=tmp_path)
     assert (tmp_path / "img" / name).stat().st_size > 5000 and md.read_text() == (ROOT / "docs" / "results.md").read_text()
+
+
+def test_the_sensitivity_table_counts_every_run_against_a_third_of_the_spread():
+    rows = [{"model": "net4", "sensitivity": s, "sensitivity_spread": 1.0} for s in (0.2, 0.5, 0.9)]
+    rows += [{"model": "net1", "sensitivity": s, "sensitivity_spread": 2.0} for s in (1.0, 2.0)]
+    rows += [{"model": "image", "sensitivity": None, "sensitivity_spread": None}]
+    text = "\n".join(results_doc.sensitivity_section({"rows": rows}, ["image", "net1", "net4"]))
+    assert "| Net4 | 3 | 0.50 | 0.20 to 0.90 | 2 | **missed** |" in text
+    assert "| Net1 | 2 | 0.75 | 0.50 to 1.00 | 2 | **met** |" in text
+    assert "image only" not in text.split("|---|")[-1]  # no figure for a model without a branch
