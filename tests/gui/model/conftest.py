@@ -41,7 +41,8 @@ def study(made_study, tmp_path) -> Study:
 
 @pytest.fixture
 def shown_guide_view(qtbot, study):
-    """The Guide view on the study, shown at the window's size and exposed."""
+    """The Guide view on the study, shown at the window's size and exposed, its runs and recordings read (off the
+    GUI thread)."""
     from usdemo.gui.model.guide_view import GuideView
 
     view = GuideView(study)
@@ -49,4 +50,5 @@ def shown_guide_view(qtbot, study):
     view.resize(1280, 800)
     view.show()
     qtbot.waitExposed(view)
+    qtbot.waitUntil(lambda: view.study_shown and not view.reading, timeout=60_000)
     return view

@@ -78,6 +78,7 @@ def test_the_openigtlink_switch_works_while_live_guidance_runs(qtbot, study, mak
     tab.show()
     tab.show_view("guide")
     view = tab.guide
+    qtbot.waitUntil(lambda: view.study_shown and not view.reading, timeout=TIMEOUT_MS)  # read off the GUI thread
     c = view.controls
     c.n.setValue(100)
     c.port.setValue(0)
@@ -116,6 +117,7 @@ def _guide_view(qtbot, study, make_tab):
     view.resize(1280, 800)
     view.show()
     qtbot.waitExposed(view)
+    qtbot.waitUntil(lambda: view.study_shown and not view.reading, timeout=TIMEOUT_MS)  # read off the GUI thread
     return view
 
 

@@ -28,6 +28,7 @@ def test_compare_runs_shows_column_b_and_the_per_subject_table_all_its_rows(qtbo
     tab = _tab(qtbot, study)
     tab.show_view("runs")
     runs = tab.runs
+    qtbot.waitUntil(lambda: runs.study_shown and not runs.reading, timeout=60_000)  # read off the GUI thread
     runs.side.setCurrentIndex(1)  # "Compare two runs"
     _settle()
     table = runs.compare_table

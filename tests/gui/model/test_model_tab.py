@@ -72,7 +72,8 @@ def test_train_stop_resume_from_the_buttons_with_curves_and_a_responsive_window(
     assert "stopped" in view.status.text() and view.resume_button.isEnabled()
     done = len((out / "metrics.csv").read_text().splitlines()) - 1
     assert done == 1
-    tab.show_view("runs")
+    tab.show_view("runs")  # the finished training made it stale: it re-reads the runs off the GUI thread
+    qtbot.waitUntil(lambda: tab.runs.study_shown and not tab.runs.reading, timeout=TIMEOUT_MS)
     names = [tab.runs.table.item(r, 0).text() for r in range(tab.runs.table.rowCount())]
     assert out.name in names
     qtbot.mouseClick(view.resume_button, Qt.LeftButton)
@@ -80,6 +81,7 @@ def test_train_stop_resume_from_the_buttons_with_curves_and_a_responsive_window(
     assert "finished" in view.status.text(), view.error.text()
     assert view.curves.points("val_accuracy") == 2  # the epochs before the stop and after the resume
     tab.runs.refresh()
+    qtbot.waitUntil(lambda: not tab.runs.reading, timeout=TIMEOUT_MS)
     row = [r for r in range(tab.runs.table.rowCount()) if tab.runs.table.item(r, 0).text() == out.name][0]
     assert tab.runs.table.item(row, COLUMNS.index("status")).text().startswith("finished")
 
@@ -110,6 +112,7 @@ def test_open_a_run_evaluate_it_and_compare(qtbot, study):
     tab = _tab(qtbot, study)
     tab.show_view("runs")
     runs = tab.runs
+    qtbot.waitUntil(lambda: runs.study_shown and not runs.reading, timeout=TIMEOUT_MS)  # read off the GUI thread
     assert runs.table.rowCount() == 1 and runs.table.item(0, 0).text() == "tiny"
     assert runs.detail.curves.points("val_accuracy") == 2
     assert runs.checked_recordings() == [str(study.recordings_dir / "SIM-03_scan.h5")]  # the validation subject
@@ -175,6 +178,7 @@ def test_live_guidance_on_the_simulated_rig_while_recording(qtbot, study, make_t
     view.controls.n.setValue(100)
     view.controls.igtl.setChecked(True)
     view.controls.port.setValue(0)
+    qtbot.waitUntil(lambda: view.study_shown and not view.reading, timeout=TIMEOUT_MS)  # read off the GUI thread
     acquire.panel.subject.setText("SIM-09")
     wait_ready(qtbot, acquire, timeout=20_000)
     qtbot.mouseClick(acquire.panel.record_button, Qt.LeftButton)

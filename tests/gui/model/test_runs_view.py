@@ -30,6 +30,7 @@ def test_the_runs_table_shows_the_pose_force_ratio_of_every_run(qtbot, study):
     _with_figure(study, "older", None)
     view = RunsView(study)
     qtbot.addWidget(view)
+    qtbot.waitUntil(lambda: view.study_shown and not view.reading, timeout=60_000)  # read off the GUI thread
     column = COLUMNS.index("P/F ratio")
     rows = {view.table.item(r, 0).text(): r for r in range(view.table.rowCount())}
     assert set(rows) == {"tiny", "flat", "older"}

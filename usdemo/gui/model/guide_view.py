@@ -1,4 +1,8 @@
-"""The Guide view: a run's proposals frame by frame on a recording, or live on the Acquire tab's rig."""
+"""The Guide view: a run's proposals frame by frame on a recording, or live on the Acquire tab's rig.
+
+The runs and recordings to choose from are read off the GUI thread (usdemo.gui.study_reader,
+:func:`read_choices`) and offered when read.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import math
 import time
 from collections import deque
 from html import escape
+from pathlib import Path
 
 import numpy as np
 import pyqtgraph as pg
@@ -15,6 +20,7 @@ from PySide6.QtWidgets import QGridLayout, QLabel, QSlider, QSplitter, QVBoxLayo
 from usdemo.gui.model.guide_controls import GuideControls
 from usdemo.gui.model.guide_widgets import (CandidateCloud, ForceBars, OrientationView, PaintLedger, QGauge, plain_axes,
                                            q_colour)
+from usdemo.gui.study_reader import StudyReader
 from usdemo.gui.worker import JobWorker
 from usdemo.guide.replay import RecordingGuide, decision_view
 from usdemo.jobs import Progress
@@ -27,6 +33,18 @@ RENDER_MS = 30  # live: how often the view looks for a decision to draw (the new
 UNPAINTED_S = 0.5  # live: draw anyway when the last decision has not been painted for this long
 LIVE_CURVE = 600  # live: decisions the Q curve keeps
 LIVE_STEP = 100  # live: the timeline's decision axis moves in steps of this many
+READING = "reading the study…"
+NO_RUN = "No trained run in this study yet: train one in the Train view"
+
+
+def read_choices(study):
+    """(the runs the view can open, the recordings to guide on, labelled first): read from the study's files,
+    off the GUI thread."""
+    runs = [r for r in core.list_runs(study.runs_dir)
+            if r.checkpoint is not None and r.config.get("variant") != "image"]
+    statuses = [s for s in core.recording_statuses(study) if s.source != "unreadable"]
+    # Labelled recordings first: their labels go beneath the timeline.
+    return runs, [s.path for s in statuses if s.usable] + [s.path for s in statuses if not s.usable]
 
 
 def _open_job(checkpoint, recording, sampler, n, seed, study, stop):
@@ -51,10 +69,16 @@ def _decide_job(guide: RecordingGuide, frame: int):
 
 class GuideView(QWidget):
     message = Signal(str, str)
+    study_read = Signal()  # a read of the study ended (its runs and recordings are offered, or the failure said)
 
     def __init__(self, study, rig_session=None, parent=None):
         super().__init__(parent)
         self.study, self.rig_session = study, rig_session
+        self.runs: list[core.RunSummary] = []
+        self.recordings: list[Path] = []
+        self.shown_root: Path | None = None  # the study whose runs and recordings are offered (None: not read yet)
+        self.reader = StudyReader(self, lambda: self.study, read_choices, self._show_read, self._read_failed,
+                                  "guide reading")
         self.guide: RecordingGuide | None = None
         self.worker: JobWorker | None = None
         self.pending: int | None = None
@@ -162,19 +186,52 @@ class GuideView(QWidget):
             self.ledger.watch(name, widget)
         self.set_study(study)
 
-    # -- choosing -------------------------------------------------------------------------------
+    # -- choosing (the study read off the GUI thread) ----------------------------------------------
+    @property
+    def reading(self) -> bool:
+        """A read of the study is running (its runs and recordings are offered when it ends)."""
+        return self.reader.reading
+
+    @property
+    def study_shown(self) -> bool:
+        """The runs and recordings offered are of the view's study: the first read of it is in."""
+        return self.shown_root is not None and self.shown_root == Path(self.study.root)
+
     def set_study(self, study) -> None:
         self.study = study
-        self.runs = [r for r in core.list_runs(study.runs_dir) if r.checkpoint is not None and r.config.get("variant") != "image"]
-        statuses = [s for s in core.recording_statuses(study) if s.source != "unreadable"]
-        # Labelled recordings first: their labels go beneath the timeline.
-        self.recordings = [s.path for s in statuses if s.usable] + [s.path for s in statuses if not s.usable]
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Re-read the study's runs and recordings off the GUI thread; offered when read (:attr:`study_read`).
+        Until the study's first read is in, nothing of another study is offered and the view says it is reading."""
+        if not self.study_shown:
+            self.shown_root = None
+            self.runs, self.recordings = [], []
+            self.controls.set_choices([], [])
+            self.notice.setText(READING)
+        self.reader.request()
+
+    def _show_read(self, read) -> None:
+        self.runs, self.recordings = read
+        self.shown_root = Path(self.study.root)
         self.controls.set_choices([r.name for r in self.runs], [p.name for p in self.recordings])
         if not self.runs:
-            self.notice.setText("No trained run in this study yet: train one in the Train view")
+            self.notice.setText(NO_RUN)
+        elif self.notice.text() in (READING, NO_RUN) or self.notice.text().startswith("could not read the study"):
+            self.notice.setText("")
+        self.study_read.emit()
+
+    def _read_failed(self, text: str) -> None:
+        line = f"could not read the study: {text}"
+        self.notice.setText(line)
+        self.message.emit("error", line)
+        self.study_read.emit()
 
     def load(self) -> bool:
         """Open the chosen run on the chosen recording; the first decisions follow."""
+        if not self.study_shown:
+            self.notice.setText(READING)  # the tab opens a run when the read is in
+            return False
         self._stop_worker()
         if self.guide is not None:
             self.guide.close()
@@ -326,7 +383,7 @@ class GuideView(QWidget):
             return
         session = self.rig_session
         if not self.runs:
-            self.notice.setText("No trained run in this study yet: train one in the Train view")
+            self.notice.setText(NO_RUN if self.study_shown else READING)
             self.controls.live.setChecked(False)
             return
         if session is None or session.state in ("failed", "stopped"):
@@ -513,7 +570,12 @@ class GuideView(QWidget):
         self.pending = None
         self.first = []
 
+    def closeEvent(self, event) -> None:
+        self.reader.close()  # a read still running is not offered in a closed view
+        super().closeEvent(event)
+
     def shutdown(self) -> bool:
+        self.reader.close()
         self.player.stop()
         self.render_timer.stop()
         self.waiting.stop()

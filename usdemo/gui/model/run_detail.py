@@ -78,10 +78,11 @@ class RunDetail(QWidget):
         grid.setColumnStretch(0, 3)
         grid.setColumnStretch(1, 2)
 
-    def show_run(self, run: RunSummary, evaluation: dict | None = None) -> None:
+    def show_run(self, run: RunSummary, evaluation: dict | None = None, status: str | None = None) -> None:
+        """``status``: the run's status line as read off the GUI thread (None: looked up here, in its folder)."""
         s = run.settings()
         self.title.setText(f"<b>{run.name}</b>: {s['variant']} on {s['backbone']} {s['image size']} px, "
-                           f"validation {s['validation']} — {run.status()}")
+                           f"validation {s['validation']} — {status if status is not None else run.status()}")
         self.curves.set_history(run.history, run.name)
         figure = run.sensitivity()
         line = figure["line"][:1].upper() + figure["line"][1:]

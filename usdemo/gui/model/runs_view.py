@@ -1,8 +1,14 @@
-"""The Runs view: the study's runs as a table; open one, evaluate it, compare two."""
+"""The Runs view: the study's runs as a table; open one, evaluate it, compare two.
+
+The runs, their newest evaluations and the recordings are read off the GUI thread
+(usdemo.gui.study_reader, :func:`read_runs`) and shown when read.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from pathlib import Path
 
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QColor
@@ -16,6 +22,7 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QPushButton,
     QSplitter,
+    QStackedWidget,
     QTableWidget,
     QTabWidget,
     QVBoxLayout,
@@ -23,11 +30,13 @@ from PySide6.QtWidgets import (
 )
 
 from usdemo.gui.model.run_detail import RunDetail, fill_table
+from usdemo.gui.study_reader import StudyReader
 from usdemo.gui.worker import JobWorker
 from usdemo.model import runs as core
 
 COLUMNS = ["run", "model", "backbone", "size", "epochs", "lr", "batch", "validation", "val acc.", "val bal. acc.",
            "val ROC-AUC", "P/F ratio", "test", "test acc.", "test bal. acc.", "status"]
+READING = "reading the study…"
 RATIO_HELP = ("Pose/force sensitivity over the logit's spread across frames (usdemo.model.sensitivity): how much Q "
               "changes when only the pose and force move within the guidance bound. Near zero (\"flat\") the model "
               "cannot rank moves and guidance refuses it; \"-\": the run predates the figure")
@@ -41,6 +50,44 @@ def ratio_cell(figure: dict) -> str:
     return f"{ratio:.3g} flat" if figure.get("flat") else f"{ratio:.3g}"
 
 
+@dataclasses.dataclass
+class RunsRead:
+    """What the Runs view shows, read from the study's folder (off the GUI thread)."""
+
+    runs: list[core.RunSummary]
+    rows: list[list]  # the table's rows, one per run (COLUMNS)
+    figures: list[dict]  # each run's pose/force sensitivity (RunSummary.sensitivity)
+    statuses: dict[str, str]  # run name -> its status line
+    evaluations: dict[str, dict | None]  # run name -> its newest evaluation (evaluations/eval-*.json), None: none
+    recordings: list[tuple[str, str]]  # (path, subject) of the labelled recordings one can evaluate on
+
+
+def _newest_evaluation(run: core.RunSummary) -> dict | None:
+    evals = run.evaluations()
+    if not evals:
+        return None
+    try:
+        return json.loads(evals[-1].read_text())
+    except (OSError, ValueError):  # being written, or damaged: the run's own report is shown instead
+        return None
+
+
+def read_runs(study) -> RunsRead:
+    """Everything the Runs view shows of ``study``: its files are read here, never in the GUI thread."""
+    runs = core.list_runs(study.runs_dir)
+    rows, figures, statuses, evaluations = [], [], {}, {}
+    for r in runs:
+        s, b, t, f = r.settings(), r.best(), r.test(), r.sensitivity()
+        status = statuses[r.name] = r.status()
+        rows.append([r.name, s["variant"], s["backbone"], s["image size"], f"{s['warm epochs']}+{s['epochs']}",
+                     s["lr"], s["batch"], s["validation"], b["accuracy"], b["balanced_accuracy"], b["roc_auc"],
+                     ratio_cell(f), s["test"], t["accuracy"], t["balanced_accuracy"], status])
+        figures.append(f)
+        evaluations[r.name] = _newest_evaluation(r)
+    recordings = [(str(s.path), s.subject) for s in core.recording_statuses(study) if s.usable]
+    return RunsRead(runs, rows, figures, statuses, evaluations, recordings)
+
+
 class RunsView(QWidget):
     message = Signal(str, str)
     evaluated = Signal(dict)
@@ -49,7 +96,12 @@ class RunsView(QWidget):
         super().__init__(parent)
         self.study = study
         self.runs: list[core.RunSummary] = []
+        self.run_statuses: dict[str, str] = {}  # run name -> status line, as read
+        self.latest_evaluations: dict[str, dict | None] = {}  # run name -> newest evaluation, as read
+        self.shown_root: Path | None = None  # the study whose runs are shown; None before the first read
         self.worker: JobWorker | None = None
+        self.reader = StudyReader(self, lambda: self.study, read_runs, self._show_read, self._read_failed,
+                                  "runs reading")
         self.table = QTableWidget()
         self.table.setSelectionBehavior(QAbstractItemView.SelectRows)
         self.table.setSelectionMode(QAbstractItemView.SingleSelection)
@@ -68,6 +120,11 @@ class RunsView(QWidget):
         self.compare_table = QTableWidget()
         refresh = QPushButton("Refresh")
         refresh.clicked.connect(self.refresh)
+        self.read_note = QLabel()  # "reading the study…" during a re-read, or why the last read failed
+        self.read_note.setStyleSheet("color:#666;")
+        self.reading_label = QLabel(READING)  # instead of the views' content while the first read runs
+        self.reading_label.setAlignment(Qt.AlignCenter)
+        self.reading_label.setWordWrap(True)
 
         evaluate = QWidget()
         ev = QVBoxLayout(evaluate)
@@ -92,6 +149,7 @@ class RunsView(QWidget):
         head = QHBoxLayout()
         head.addWidget(QLabel("<b>Runs of this study</b> (the runs folder); select one to open it"))
         head.addStretch(1)
+        head.addWidget(self.read_note)
         head.addWidget(refresh)
         tv.addLayout(head)
         tv.addWidget(self.table)
@@ -103,27 +161,76 @@ class RunsView(QWidget):
         split.addWidget(top)
         split.addWidget(bottom)
         split.setSizes([220, 580])
+        self.content = split
+        self.pages = QStackedWidget()
+        self.pages.addWidget(self.reading_label)
+        self.pages.addWidget(self.content)
         layout = QVBoxLayout(self)
-        layout.addWidget(split)
+        layout.addWidget(self.pages)
         self.refresh()
+
+    # -- the study (read off the GUI thread) --------------------------------------------------------
+    @property
+    def reading(self) -> bool:
+        """A read of the study is running (what it read is shown when it ends)."""
+        return self.reader.reading
+
+    @property
+    def study_shown(self) -> bool:
+        """What the view shows is of its study: the first read of it is in."""
+        return self.shown_root is not None and self.shown_root == Path(self.study.root)
 
     def set_study(self, study) -> None:
         self.study = study
         self.refresh()
 
     def refresh(self) -> None:
-        """Re-read the runs and the recordings; the run open and the two compared stay chosen."""
+        """Re-read the runs and the recordings off the GUI thread; they are shown when read, the run open and the
+        two compared staying chosen. Until the study's first read is in, the view says it is reading."""
+        if not self.study_shown:
+            self._clear()
+        self.reader.request()
+        self._say_reading()
+
+    def _say_reading(self) -> None:
+        if self.study_shown:
+            self.read_note.setText(READING if self.reading else "")
+        else:
+            self.reading_label.setText(READING)
+            self.pages.setCurrentWidget(self.reading_label)
+
+    def _clear(self) -> None:
+        """Nothing of another study stays on screen (or selectable) while this one is read."""
+        self.shown_root = None
+        self.runs, self.run_statuses, self.latest_evaluations = [], {}, {}
+        self.table.blockSignals(True)
+        fill_table(self.table, COLUMNS, [])
+        self.table.blockSignals(False)
+        for box in (self.compare_a, self.compare_b):
+            box.blockSignals(True)
+            box.clear()
+            box.blockSignals(False)
+        self._compare()
+        self.recordings.clear()
+
+    def _read_failed(self, text: str) -> None:
+        line = f"could not read the study: {text}"
+        if self.study_shown:
+            self.read_note.setText(line)
+        else:
+            self.reading_label.setText(line)
+        self.message.emit("error", line)
+
+    def _show_read(self, read: RunsRead) -> None:
+        """Show what :func:`read_runs` read (in the GUI thread); the run open and the two compared stay chosen."""
         chosen = self.selected()
         keep = chosen.name if chosen is not None else None
         pair = [box.currentText() for box in (self.compare_a, self.compare_b)]
-        self.runs = core.list_runs(self.study.runs_dir)
-        rows, figures = [], []
-        for r in self.runs:
-            s, b, t, f = r.settings(), r.best(), r.test(), r.sensitivity()
-            rows.append([r.name, s["variant"], s["backbone"], s["image size"], f"{s['warm epochs']}+{s['epochs']}",
-                         s["lr"], s["batch"], s["validation"], b["accuracy"], b["balanced_accuracy"], b["roc_auc"],
-                         ratio_cell(f), s["test"], t["accuracy"], t["balanced_accuracy"], r.status()])
-            figures.append(f)
+        self.runs, self.run_statuses, self.latest_evaluations = read.runs, read.statuses, read.evaluations
+        self.shown_root = Path(self.study.root)
+        self.pages.setCurrentWidget(self.content)
+        self._say_reading()
+        rows, figures = read.rows, read.figures
         self.table.blockSignals(True)
         fill_table(self.table, COLUMNS, rows)
         column = COLUMNS.index("P/F ratio")
@@ -143,13 +250,12 @@ class RunsView(QWidget):
             box.blockSignals(False)
         self._compare()
         self.recordings.clear()
-        for s in core.recording_statuses(self.study):
-            if s.usable:
-                item = QListWidgetItem(f"{s.path.name} ({s.subject})")
-                item.setData(Qt.UserRole, str(s.path))
-                item.setFlags(item.flags() | Qt.ItemIsUserCheckable)
-                item.setCheckState(Qt.Unchecked)
-                self.recordings.addItem(item)
+        for path, subject in read.recordings:
+            item = QListWidgetItem(f"{Path(path).name} ({subject})")
+            item.setData(Qt.UserRole, path)
+            item.setFlags(item.flags() | Qt.ItemIsUserCheckable)
+            item.setCheckState(Qt.Unchecked)
+            self.recordings.addItem(item)
         if self.runs:
             self.table.selectRow(names.index(keep) if keep in names else 0)
 
@@ -161,9 +267,7 @@ class RunsView(QWidget):
         run = self.selected()
         if run is None:
             return
-        evals = run.evaluations()
-        latest = json.loads(evals[-1].read_text()) if evals else None
-        self.detail.show_run(run, latest)
+        self.detail.show_run(run, self.latest_evaluations.get(run.name), self.run_statuses.get(run.name))
         val = set(run.split.get("val_subjects", []))
         for i in range(self.recordings.count()):
             item = self.recordings.item(i)
@@ -198,7 +302,8 @@ class RunsView(QWidget):
             return
         self.eval_status.setText(f"accuracy {report['accuracy']:.3f}, balanced {report['balanced_accuracy']:.3f} "
                                  f"on {report['n']} frames; kept in {run.name}/evaluations")
-        self.detail.show_run(run, report)
+        self.latest_evaluations[run.name] = report  # as the next read will find it
+        self.detail.show_run(run, report, self.run_statuses.get(run.name))
         self.evaluated.emit(report)
 
     def _eval_failed(self, text: str) -> None:
@@ -228,7 +333,12 @@ class RunsView(QWidget):
                 if item is not None:
                     item.setToolTip(item.text())
 
+    def closeEvent(self, event) -> None:
+        self.reader.close()  # a read still running is not shown in a closed view
+        super().closeEvent(event)
+
     def shutdown(self) -> bool:
+        self.reader.close()
         if self.worker is not None:
             self.worker.close()
         return True

@@ -1,7 +1,8 @@
 """The Model tab: train the quality model, see its runs, run the ablation, and watch the guidance it gives.
 
 Four views over Qt-free core (usdemo.model.runs, usdemo.model, usdemo.guide.replay):
-Train, Runs, Ablation and Guide. Every long piece of work is a job run by gui/worker.py.
+Train, Runs, Ablation and Guide. Every long piece of work is a job run by gui/worker.py; the
+Runs and Guide views read the study off the GUI thread (gui/study_reader.py) and show it when read.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class ModelTab(QWidget):
             "an ablation is running (Ablation view): train when it has finished or is stopped" if on else ""))
         self.views.currentChanged.connect(self._view_changed)
         self._guide_opened = False
+        self.guide.study_read.connect(self._open_guide)  # shown before its study was read: it opens a run now
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         layout.addWidget(self.views)
@@ -79,16 +81,32 @@ class ModelTab(QWidget):
             self.ablation.refresh()
         if name == "guide" and "guide" in self._stale:
             self._stale.discard("guide")
-            self.guide.set_study(self.study)
-        if name == "guide" and not self._guide_opened and self.guide.runs:
-            self._guide_opened = self.guide.load()
+            self.guide.set_study(self.study)  # read off the GUI thread: the run opens when it is in
+        if name == "guide":
+            self._open_guide()
         elif name == "runs" and "runs" in self._stale and self.runs.worker is None:
             self._stale.discard("runs")
             self.runs.refresh()
 
+    def _open_guide(self) -> None:
+        """Open a run in the Guide view once it is shown and its study read (the newest read: a run may be new),
+        unless it opened one already or guides live."""
+        guide = self.guide
+        if (VIEWS[self.views.currentIndex()] == "guide" and not self._guide_opened and not guide.reading
+                and guide.runs and guide.worker is None):
+            self._guide_opened = guide.load()
+
     def ready(self) -> bool:
-        """For a screenshot: the guide view has made its first decisions (or has nothing to show)."""
-        if VIEWS[self.views.currentIndex()] != "guide" or not self.guide.runs:
+        """For a screenshot: the shown view has read its study, and the guide view has made its first decisions
+        (or has nothing to show)."""
+        name = VIEWS[self.views.currentIndex()]
+        if name == "runs":
+            return self.runs.study_shown
+        if name != "guide":
+            return True
+        if not self.guide.study_shown or self.guide.reading:
+            return False
+        if not self.guide.runs:
             return True
         if not self._guide_opened or self.guide.worker is not None or self.guide.guide is None:
             return False
