@@ -136,3 +136,30 @@ def test_a_job_faster_than_the_gui_leaves_its_timers_and_input_alive(qtbot):
     timer.stop()
     assert got and all(isinstance(k, int) for k in got)  # no step record was sent through the event queue
     assert got == sorted(got) and len(got) < done[0] and worker.steps_replaced > 0
+
+
+def test_a_worker_deleted_while_its_job_runs_hears_nothing_and_its_thread_ends_cleanly(qtbot):
+    """The job's thread hands records over through usdemo.gui.relay, never a signal of the worker: deleting the
+    worker (its view closed) while the thread still posts raises nothing in the thread and delivers nothing."""
+    import shiboken6
+    from PySide6.QtWidgets import QWidget
+
+    gate, view, heard, errors = threading.Event(), QWidget(), [], []
+    worker = JobWorker(counting_job(20, gate=gate), name="count", parent=view)
+    worker.progress.connect(heard.append)
+    worker.finished.connect(heard.append)
+    previous = threading.excepthook
+    threading.excepthook = lambda args: errors.append(args.exc_value)
+    try:
+        worker.start()
+        qtbot.waitUntil(lambda: len(heard) >= 1, timeout=10_000)  # the first record arrived; the job waits at k == 1
+        thread = worker._thread
+        shiboken6.delete(view)  # the view and its worker go, the job still runs
+        count = len(heard)
+        gate.set()
+        thread.join(10)
+        assert not thread.is_alive()
+        qtbot.wait(100)  # anything still queued for the deleted worker is dropped
+        assert len(heard) == count and errors == []
+    finally:
+        threading.excepthook = previous

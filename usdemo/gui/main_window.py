@@ -7,7 +7,7 @@ from typing import Protocol
 
 import threading
 
-from PySide6.QtCore import Qt, Signal, SignalInstance
+from PySide6.QtCore import SignalInstance
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import QFileDialog, QLabel, QMainWindow, QMessageBox, QTabWidget
 
@@ -16,6 +16,7 @@ from usdemo.errors import UsdemoError
 from usdemo.gui.acquire.tab import AcquireTab
 from usdemo.gui.annotate.tab import AnnotateTab
 from usdemo.gui.model.tab import ModelTab
+from usdemo.gui.relay import call_in_gui, relay
 from usdemo.gui.study_hub import StudyChange, StudyHub
 from usdemo.study import Study, recent_studies
 
@@ -46,7 +47,6 @@ class Tab(Protocol):
 
 
 class MainWindow(QMainWindow):
-    _read_only_found = Signal(object, object)  # (study root, why it is read-only or None), from a thread
 
     def __init__(self, study: Study, rig_config: RigConfig | None = None, autostart: bool = True):
         super().__init__()
@@ -56,7 +56,7 @@ class MainWindow(QMainWindow):
         self.read_only_label.setStyleSheet("color:#b00020; font-weight:bold;")
         self.read_only_label.hide()
         self.statusBar().addPermanentWidget(self.read_only_label)
-        self._read_only_found.connect(self._read_only_known, Qt.QueuedConnection)
+        relay()  # made in the GUI thread before the writability probe posts through it
         self.tabs = QTabWidget()
         self.tabs.setDocumentMode(True)
         self.setCentralWidget(self.tabs)
@@ -140,16 +140,13 @@ class MainWindow(QMainWindow):
 
     def _check_writable(self) -> None:
         """Warn at once when the study cannot be written (tried in a thread: a slow share must not stall)."""
-        study, emit = self.study, self._read_only_found.emit
+        study = self.study
         self.read_only = None
         self.read_only_label.hide()
 
         def probe():
             why = study.read_only()
-            try:
-                emit(study.root, why)
-            except RuntimeError:  # the window closed meanwhile
-                pass
+            call_in_gui(self, self._read_only_known, study.root, why)  # not if the window closed meanwhile
 
         threading.Thread(target=probe, name="usdemo-writable", daemon=True).start()
 

@@ -14,7 +14,9 @@ import logging
 import threading
 from pathlib import Path
 
-from PySide6.QtCore import QObject, Qt, QTimer, Signal
+from PySide6.QtCore import QObject, QTimer, Signal
+
+from usdemo.gui.relay import call_in_gui, relay
 
 from usdemo.study import Study, changed_kinds, folder_state
 
@@ -38,7 +40,6 @@ class StudyChange:
 class StudyHub(QObject):
     changed = Signal(object)  # a StudyChange, in the GUI thread
 
-    _looked = Signal(object, object)  # (study root, folder state), from the looking thread
 
     def __init__(self, study: Study, poll_ms: int = POLL_MS, parent: QObject | None = None):
         super().__init__(parent)
@@ -48,7 +49,7 @@ class StudyHub(QObject):
         self._looking = False
         self._again = False
         self._closed = False
-        self._looked.connect(self._compare, Qt.QueuedConnection)
+        relay()  # made in the GUI thread before a looking thread posts through it
         self.timer = QTimer(self)
         self.timer.setInterval(poll_ms)
         self.timer.timeout.connect(self.look)
@@ -76,7 +77,6 @@ class StudyHub(QObject):
             return
         self._looking, self._again = True, False
         study, quiet, self._quiet = self.study, self._quiet, set()
-        emit = self._looked.emit
 
         def work():
             try:
@@ -84,10 +84,7 @@ class StudyHub(QObject):
             except Exception:  # a folder that vanished: nothing to say this time
                 log.exception("looking at the study folder failed")
                 state = None
-            try:
-                emit(study.root, (state, quiet))
-            except RuntimeError:  # the window closed meanwhile: nobody to tell
-                pass
+            call_in_gui(self, self._compare, study.root, (state, quiet))  # not if the window is gone meanwhile
 
         threading.Thread(target=work, name="usdemo-study-look", daemon=True).start()
 

@@ -7,9 +7,9 @@ view's study then. What was read is shown only while the view still shows that s
 same root): a view switched to another study meanwhile reads that one instead. A view that
 closed the reader (:meth:`StudyReader.close`) or was deleted hears nothing more.
 
-The reading threads emit on one relay object made once in the GUI thread and never deleted,
-not on an object of the view: a view deleted during a read cannot leave a thread emitting on a
-deleted object.
+The reading threads hand over through usdemo.gui.relay (one object made once in the GUI thread
+and never deleted), not a signal of the view: a view deleted during a read cannot leave a thread
+emitting on a deleted object.
 """
 
 from __future__ import annotations
@@ -20,34 +20,12 @@ from pathlib import Path
 from typing import Any, Callable
 
 import shiboken6
-from PySide6.QtCore import QObject, Qt, Signal
+from PySide6.QtCore import QObject
 
 from usdemo.errors import UsdemoError, describe
+from usdemo.gui.relay import call_in_gui, relay
 
 log = logging.getLogger(__name__)
-
-
-class _Relay(QObject):
-    """Brings each reading thread's outcome to the GUI thread (a queued connection)."""
-
-    arrived = Signal(object, object, object, object)  # (reader, token, study, (read, error text))
-
-    def __init__(self):
-        super().__init__()
-        self.arrived.connect(self._deliver, Qt.QueuedConnection)
-
-    def _deliver(self, reader, token, study, outcome) -> None:
-        reader._arrived(token, study, outcome)
-
-
-_relay: _Relay | None = None
-
-
-def _the_relay() -> _Relay:
-    global _relay
-    if _relay is None:  # made by the first reader, in the GUI thread (views are made there)
-        _relay = _Relay()
-    return _relay
 
 
 def same_study(a, b) -> bool:
@@ -64,7 +42,7 @@ class StudyReader:
 
     def __init__(self, owner: QObject, current: Callable[[], Any], read: Callable[[Any], Any],
                  show: Callable[[Any], None], failed: Callable[[str], None] | None = None, name: str = "study reading"):
-        self._relay = _the_relay()
+        relay()  # made in the GUI thread (views are made there) before a reading thread posts through it
         self._owner, self._current, self._read, self._show, self._failed = owner, current, read, show, failed
         self.name = name
         self._token: object | None = None  # the read whose outcome is awaited; None: none
@@ -122,4 +100,4 @@ def _run(reader: StudyReader, token, study) -> None:
         if not isinstance(exc, UsdemoError):
             log.error("the %s failed", reader.name, exc_info=exc)
         outcome = (None, describe(exc))
-    reader._relay.arrived.emit(reader, token, study, outcome)
+    call_in_gui(None, reader._arrived, token, study, outcome)  # _arrived checks the owner itself

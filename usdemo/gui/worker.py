@@ -4,7 +4,8 @@ A :class:`JobWorker` takes a function that makes the job from a stop flag, runs 
 generator in a thread of its own and re-emits what it yields in the GUI thread:
 ``progress(Progress)`` for every record, then exactly one of ``finished(result)`` or
 ``failed(message)`` (the one-line message a user sees; a bug's traceback goes to the
-log). :meth:`detach` makes it silent from then on; :meth:`stop` asks the job to stop at its next step (it then finishes with what it
+log). The thread hands them over through usdemo.gui.relay (never a signal of this object,
+which its view may delete meanwhile). :meth:`detach` makes it silent from then on; :meth:`stop` asks the job to stop at its next step (it then finishes with what it
 did); :meth:`close` stops it and waits for the thread, for a tab that is closing.
 """
 
@@ -14,9 +15,10 @@ import logging
 import threading
 from typing import Any, Callable
 
-from PySide6.QtCore import QObject, Qt, Signal
+from PySide6.QtCore import QObject, Signal
 
 from usdemo.errors import UsdemoError, describe
+from usdemo.gui.relay import call_in_gui, relay
 from usdemo.jobs import Job, StopFlag
 
 log = logging.getLogger(__name__)
@@ -26,9 +28,6 @@ class JobWorker(QObject):
     progress = Signal(object)  # a usdemo.jobs.Progress record
     finished = Signal(object)  # the job's result
     failed = Signal(str)  # the one line a user sees
-
-    # Emitted from the job's thread; connected queued, so the public signals fire in the GUI thread.
-    _from_thread = Signal(str, object)
 
     def __init__(self, make_job: Callable[[StopFlag], Job], name: str = "job", parent: QObject | None = None,
                  newest_step_only: bool = False):
@@ -46,7 +45,7 @@ class JobWorker(QObject):
         self.stop_flag = StopFlag()
         self._thread: threading.Thread | None = None
         self._detached = False
-        self._from_thread.connect(self._deliver, Qt.QueuedConnection)
+        relay()  # made in the GUI thread before any job thread posts through it
 
     @property
     def running(self) -> bool:
@@ -95,13 +94,13 @@ class JobWorker(QObject):
                         self.steps_replaced += self._slot is not None
                         self._slot = record
                     continue
-                self._from_thread.emit("progress", record)
+                call_in_gui(self, self._deliver, "progress", record)
         except Exception as exc:
             if not isinstance(exc, UsdemoError):
                 log.error("the %s failed", self.name, exc_info=exc)
-            self._from_thread.emit("failed", describe(exc))
+            call_in_gui(self, self._deliver, "failed", describe(exc))
             return
-        self._from_thread.emit("finished", result)
+        call_in_gui(self, self._deliver, "finished", result)
 
     def _deliver(self, what: str, value: object) -> None:
         if self._detached:
