@@ -287,12 +287,17 @@ def training_section(report: dict) -> list[str]:
            f"at {st['video_fps']:g} fps, merged votes; {st['validation']} chooses the checkpoint), commit "
            f"{report['commit'][:7]}{' (dirty)' if report.get('dirty') else ''}, {m['cpus']} CPUs, load "
            f"{m['load_before'][0]:g} before and {m['load_after'][0]:g} after:", "",
-           f"- {c['backbone']} at {c['image_size'] or 'its default size'}, {c['warm_start_epochs']} warm-start + "
+           f"- {c['backbone']} at {c['image_size'] or 'its default size'}, "
+           f"{c['epochs'] if c['warm_start_epochs'] is None else c['warm_start_epochs']} warm-start + "
            f"{c['epochs']} joint epochs, checkpoint chosen by {c['select']}: {report['seconds'] / 60:.1f} minutes "
            f"(target <= {report['target_s'] / 60:.0f}: {'met' if report['met'] else 'missed'}).",
            f"- Chosen: {report.get('best_epoch')}, validation balanced accuracy "
            f"{v.get('val_balanced_accuracy', float('nan')):.3f}" + (f", move ranking {v['val_ranking']:.3f}"
                                                                    if v.get("val_ranking") is not None else "") + "."]
+    sens = report.get("sensitivity") or {}
+    if sens.get("ratio") is not None:
+        out.append(f"- Pose/force sensitivity of the chosen model: {sens['ratio']:.3f} x the logit's spread on "
+                   f"{sens.get('on', 'validation frames')} (guidance refuses a model below 0.05).")
     return out
 
 

@@ -1,7 +1,7 @@
 """Regenerate the results: the paper's ablation on a simulated 24-subject study, paired by subject.
 
     PYTHONPATH=. .venv/bin/python bench/results.py [--subjects 24] [--seconds 30] [--folds 6]
-        [--seeds 3] [--epochs 3] [--warm-start-epochs 3] [--jobs 2] [--json docs/results.json]
+        [--seeds 3] [--epochs 8] [--warm-start-epochs 3] [--select ranking] [--jobs 2] [--json docs/results.json]
     PYTHONPATH=. .venv/bin/python bench/results.py --quick      # a CI-sized smoke run, same code
 
 Simulates the study with the same job as ``usdemo simulate-study`` (cached in --cache,
@@ -105,10 +105,10 @@ def parse(argv=None):
     ap.add_argument("--lr", type=float, default=1e-2, help="SGD learning rate (the batch-norm CPU preset trains at 1e-2)")
     ap.add_argument("--image-size", type=int, default=32, help="model input size")
     ap.add_argument("--backbone", default="small", help="image encoder preset (small, medium: the CPU presets)")
-    ap.add_argument("--select", default="balanced_accuracy", choices=("balanced_accuracy", "ranking"),
+    ap.add_argument("--select", default="ranking", choices=("balanced_accuracy", "ranking"),
                     help="what chooses each model's checkpoint on validation (TrainConfig.select)")
     ap.add_argument("--patience", type=int, default=None, help="early stopping after N epochs without a better validation")
-    ap.add_argument("--epochs", type=int, default=3, help="epochs every model trains after the warm start")
+    ap.add_argument("--epochs", type=int, default=8, help="epochs every model trains after the warm start")
     ap.add_argument("--warm-start-epochs", type=int, default=3)
     ap.add_argument("--variants", nargs="+", default=["net1", "net2", "net3", "net4"])
     ap.add_argument("--branch-lr-scale", type=float, default=TrainConfig.branch_lr_scale,

@@ -84,7 +84,8 @@ def _same_weights(a, b):
 
 @pytest.mark.slow
 def test_sigkill_during_a_checkpoint_save_then_resume(tiny_config, tmp_path):
-    straight = tiny_config.replace(out=str(tmp_path / "straight"), epochs=2, max_steps=3)
+    # one thread in all three runs: a reduction split over another thread count rounds otherwise
+    straight = tiny_config.replace(out=str(tmp_path / "straight"), epochs=2, max_steps=3, threads=1)
     run_to_end(fit(straight))
     killed = straight.replace(out=str(tmp_path / "killed"))
     child = subprocess.run([sys.executable, "-c", KILL_DURING_SAVE, json.dumps(killed.to_dict()), "2"],

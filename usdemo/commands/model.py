@@ -58,8 +58,8 @@ def _training_options(p: argparse.ArgumentParser, ablation: bool = False) -> Non
     p.add_argument("--class-weight", choices=("none", "balanced"),
                    help="balanced: weigh each class by the inverse of its share of the training frames (default none)")
     p.add_argument("--select", choices=("balanced_accuracy", "ranking"),
-                   help="what chooses best.pt on validation: balanced accuracy (default), or ranking: how often two "
-                        "moves from one image are ranked as their labels are")
+                   help="what chooses best.pt on validation: ranking (default): how often two moves from one image "
+                        "are ranked as their labels are, then balanced accuracy; or balanced_accuracy")
     p.add_argument("--patience", type=_number(int, 1), metavar="N",
                    help="early stopping: end training after N epochs without a better validation (default: off)")
 

@@ -60,9 +60,11 @@ class TrainConfig:
     tensorboard: bool = True  # when the tensorboard package is installed
     resume: str | None = None
     max_steps: int | None = None  # per epoch; for smoke tests and benchmarks
-    # which validation figure chooses best.pt: "balanced_accuracy" (then the loss), or "ranking": how often two
-    # moves from one image are ranked as their labels are (usdemo.model.train.pair_ranking), then balanced accuracy
-    select: str = "balanced_accuracy"
+    # which validation figure chooses best.pt: "ranking" (default): how often two moves from one image are ranked
+    # as their labels are (usdemo.model.train.pair_ranking), then balanced accuracy; or "balanced_accuracy" (then
+    # the loss). Chosen on balanced accuracy, checkpoints whose Q ignores pose and force win (docs/model.md, Pair
+    # ranking). A model without the branch (image only) has no ranking: balanced accuracy chooses.
+    select: str = "ranking"
     patience: int | None = None  # early stopping: end the last stage after this many epochs without a better validation
 
     @property
