@@ -292,7 +292,10 @@ def training_section(report: dict) -> list[str]:
            f"{c['epochs']} joint epochs, checkpoint chosen by {c['select']}: {report['seconds'] / 60:.1f} minutes "
            f"(target <= {report['target_s'] / 60:.0f}: {'met' if report['met'] else 'missed'}).",
            f"- Chosen: {report.get('best_epoch')}, validation balanced accuracy "
-           f"{v.get('val_balanced_accuracy', float('nan')):.3f}" + (f", move ranking {v['val_ranking']:.3f}"
+           f"{v.get('val_balanced_accuracy', float('nan')):.3f}"
+           + (f", ROC-AUC {v['val_roc_auc']:.3f}" if v.get("val_roc_auc") is not None else "")
+           + (f" ({v['val_positive_rate']:.0%} of its frames good)" if v.get("val_positive_rate") is not None else "")
+           + (f", move ranking {v['val_ranking']:.3f}"
                                                                    if v.get("val_ranking") is not None else "") + "."]
     sens = report.get("sensitivity") or {}
     if sens.get("ratio") is not None:
