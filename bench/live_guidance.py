@@ -6,8 +6,9 @@
 For each backbone it starts the app's window (offscreen) on a scratch study with the
 default simulated rig running, shows the Model tab's Guide view and turns on "Live on
 the rig" for ``--seconds``, while a thread posts a synthetic mouse click (press and
-release, timestamped when posted) on a button of the Guide view every 100 ms: the GUI
-input latency is the time from posting the press to the button's ``clicked``. It reports
+release, asked of the GUI thread and timestamped when asked, so it waits in the event queue
+as a real input event does) on a button of the Guide view every 100 ms: the GUI input
+latency is the time from asking to the button's ``clicked``. It reports
 decisions/s, the decision time (p50/p95, ``Decision.seconds``), the click latency
 (p50/p95/max), the view's draws and skipped draws, and the resident memory of the
 window's process and of the guidance process (the window decides in a process of its own,
@@ -123,30 +124,42 @@ def process_cpu_s(pid: int) -> float:
 
 
 class Clicker:
-    """Posts a press and a release on ``button`` every CLICK_PERIOD_S from its own thread; the GUI thread timestamps clicked."""
+    """Every CLICK_PERIOD_S its own thread asks the GUI thread for a click on ``button`` (a press and a release sent
+    there); the latency is from that request, which waits in the GUI thread's event queue as a real input event
+    would, to the button's ``clicked``. The events are made and sent in the GUI thread: a QMouseEvent made in
+    another thread and posted from it corrupted the heap (glibc's "unaligned tcache chunk" abort) with a CPU hog
+    beside."""
 
     def __init__(self, button):
+        from usdemo.gui.relay import relay
+
         self.button = button
         self.posted: list[float] = []
         self.clicked: list[float] = []
         self.halt = threading.Event()
         button.clicked.connect(lambda: self.clicked.append(time.monotonic()))
+        relay()  # made here, in the GUI thread
         self.thread = threading.Thread(target=self._run, name="bench clicker", daemon=True)
 
-    def _run(self) -> None:
+    def _click(self) -> None:  # in the GUI thread
         from PySide6.QtCore import QCoreApplication, QEvent, QPointF, Qt
         from PySide6.QtGui import QMouseEvent
 
         centre = QPointF(self.button.width() / 2, self.button.height() / 2)
+        for kind in (QEvent.MouseButtonPress, QEvent.MouseButtonRelease):
+            buttons = Qt.LeftButton if kind == QEvent.MouseButtonPress else Qt.NoButton
+            QCoreApplication.sendEvent(self.button, QMouseEvent(kind, centre, centre, Qt.LeftButton, buttons,
+                                                                Qt.NoModifier))
+
+    def _run(self) -> None:
+        from usdemo.gui.relay import call_in_gui
+
         while not self.halt.wait(CLICK_PERIOD_S):
             # One click in flight at a time, as a person clicking and waiting would do.
             if len(self.clicked) < len(self.posted):
                 continue
             self.posted.append(time.monotonic())
-            for kind in (QEvent.MouseButtonPress, QEvent.MouseButtonRelease):
-                buttons = Qt.LeftButton if kind == QEvent.MouseButtonPress else Qt.NoButton
-                event = QMouseEvent(kind, centre, centre, Qt.LeftButton, buttons, Qt.NoModifier)
-                QCoreApplication.postEvent(self.button, event)
+            call_in_gui(self.button, self._click)
 
     def latencies_ms(self) -> np.ndarray:
         n = min(len(self.posted), len(self.clicked))

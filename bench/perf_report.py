@@ -254,7 +254,7 @@ def live_section(report: dict) -> list[str]:
         load = max(r["loadavg_start"][0], r["loadavg_end"][0])
         g, e, mem = r["gui_input_latency_ms"], r.get("event_loop_lateness_ms"), r["rss_mb"]
         rate_goal = LIVE_GOALS.get(r["backbone"])
-        rate = f"{r['decisions_per_s']:.1f}" + (f" ({_vs(r['decisions_per_s'], rate_goal, load)})" if rate_goal else "")
+        rate = f"{r['decisions_per_s']:.2f}" + (f" ({_vs(r['decisions_per_s'], rate_goal, load)})" if rate_goal else "")
         clicks = (f"{g['p50']:.0f} / {g['p95']:.0f} / {g['max']:.0f} ms ({_vs(g['p95'], LIVE_LATENCY_GOAL_MS, load, False)})"
                   if g else "none answered")
         memory = (f"{mem['growth']:+.1f} MB over {r['decisions']} ({mem['growth_per_1000_decisions']:+.0f} MB per 1000: "
