@@ -269,7 +269,7 @@ usdemo guide RUN/best.pt scan.h5 [--frames 0:600:30] [--sampler paper|cem|gmm|ra
              [--margin-passes 32] [--margin-confidence 0.9] [--min-gain 0.01]
 usdemo guide RUN/best.pt --live [--rig RIG.toml | --simulate] [--igtl-port 18945] [--igtl-host 127.0.0.1]
              [--decisions N] [--duration S]
-usdemo guide-eval RUN/best.pt --subjects 5 6 [--starts 100] [--steps 10] [--sampler paper cem:200 ...] [--json OUT.json]
+usdemo guide-eval RUN/best.pt --subjects 5 6 [--starts 100] [--steps 10] [--good-starts 30] [--sampler paper cem:200 ...] [--json OUT.json]
 usdemo guide-sets RUN [DATA ...]
 ```
 

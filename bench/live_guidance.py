@@ -347,7 +347,7 @@ def main() -> int:
         print(json.dumps(one(args.one, args.seconds, args.n, args.rate, args.video, args.tracemalloc)))
         return 0
     runs = []
-    found = git_commit()  # the code that runs, before anything is written
+    found = git_commit(("usdemo", "bench/*.py"))  # the code that runs (not the results file a first run wrote)
     for backbone in args.backbones:
         hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.beside else None
         try:

@@ -7,9 +7,22 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 os.environ["USDEMO_CONFIG_DIR"] = tempfile.mkdtemp(prefix="usdemo-test-config-")
 
 import faulthandler
+import gc
 import sys
 
 import pytest
+
+# Python's cyclic garbage collector runs in whichever thread allocates when a threshold is crossed. A test's
+# leftover widgets in a reference cycle were then destroyed in a rig job's thread (gc_collect_main ->
+# QObject::~QObject -> GilState::acquire) and the worker hung for good. As the app does
+# (usdemo.gui.app.collect_in_gui_thread), collect only in the main thread: after every test.
+gc.disable()
+
+
+@pytest.fixture(autouse=True)
+def _collect_garbage_in_the_main_thread():
+    yield
+    gc.collect()
 
 # pytest-timeout's watchdog is a Python thread: a test that blocks while holding the GIL (a C
 # call into Qt that waits on a thread needing Python) starves it, and the worker hangs with no

@@ -85,7 +85,8 @@ def test_core_modules_do_not_load_qt():
 def test_every_gui_module_is_a_view():
     views = [p for p in _files("gui") if p.name != "__init__.py"]
     assert {p.relative_to(PACKAGE / "gui").as_posix() for p in views if p.parent == PACKAGE / "gui"} == {
-        "app.py", "main_window.py", "palette.py", "study_dialog.py", "study_hub.py", "worker.py"}
+        "app.py", "main_window.py", "palette.py", "relay.py", "study_dialog.py", "study_hub.py", "study_reader.py",
+        "worker.py"}
     assert {p.parent.name for p in views if p.parent != PACKAGE / "gui"} == {"acquire", "annotate", "model"}
     qt_free = [p.relative_to(PACKAGE).as_posix() for p in views
                if not any(name.split(".")[0] in QT_MODULES for name in _imported(p))]

@@ -87,6 +87,19 @@ def _choose_study(study_dir, screenshot) -> Study | None:
     return chooser.study
 
 
+def collect_in_gui_thread(interval_s: float = 1.0):
+    """Python's cyclic garbage collector only in the GUI thread, on a timer (pyqtgraph's GarbageCollector).
+
+    Left automatic, a collection runs in whichever thread allocates when a threshold is crossed: a job's or a
+    device's thread then finalizes a cycle holding Qt widgets and destroys them there. ~QObject in a thread
+    that is not theirs waits for the GIL while the GUI thread waits on Qt: the window hangs for good (seen in
+    the test suite: a rig job's thread in ``gc_collect_main -> QObject::~QObject -> GilState::acquire``).
+    Returns the collector; keep it (its timer) as long as the app runs."""
+    from pyqtgraph.util.garbage_collector import GarbageCollector
+
+    return GarbageCollector(interval=interval_s)
+
+
 def run_gui(study_dir: str | Path | None = None, rig_path: str | Path | None = None,
             screenshot: str | Path | None = None, tab: str = "acquire", wait_s: float = 2.0) -> int:
     """Open the window (after asking for a study unless ``study_dir``); return the exit status."""
@@ -102,6 +115,7 @@ def run_gui(study_dir: str | Path | None = None, rig_path: str | Path | None = N
     qInstallMessageHandler(_qt_messages)
     app = QApplication.instance() or QApplication([sys.argv[0] if sys.argv else "usdemo"])
     app.setApplicationName("usdemo")
+    collector = collect_in_gui_thread()  # noqa: F841  (held for the app's life)
     study = _choose_study(study_dir, screenshot)
     if study is None:
         return 0  # the user quit at the study question
