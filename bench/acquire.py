@@ -217,6 +217,8 @@ def _run_with_preview(rec: Recorder, run) -> int:
         from usdemo.gui.acquire.video_view import VideoView
 
     app = QApplication.instance() or QApplication([])
+    from usdemo.gui.app import collect_in_gui_thread
+    collector = collect_in_gui_thread()  # noqa: F841  (the cyclic GC only in the GUI thread, as in the app)
     view = VideoView()
     view.resize(960, 540)
     view.show()

@@ -227,6 +227,8 @@ def main() -> int:
         make_recording(study.recordings_dir, (1920, 1080), args.seconds_1080),
     ]
     app = QApplication.instance() or QApplication([])
+    from usdemo.gui.app import collect_in_gui_thread
+    collector = collect_in_gui_thread()  # noqa: F841  (the cyclic GC only in the GUI thread, as in the app)
     wake = QTimer()  # an event at least every 100 ms, so no wait for one can hang
     wake.start(100)
     report = {"bench": "annotate", "machine": machine(), "code": machine(CODE), "busy": args.busy, "runs": []}

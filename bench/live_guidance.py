@@ -180,6 +180,8 @@ def one(backbone: str, seconds: float, n: int, rate: float, video: str | None = 
     load_start = os.getloadavg()
     scratch = tempfile.TemporaryDirectory(prefix="usdemo-live-bench-")
     app = QApplication.instance() or QApplication([])
+    from usdemo.gui.app import collect_in_gui_thread
+    collector = collect_in_gui_thread()  # noqa: F841  (the cyclic GC only in the GUI thread, as in the app)
     say(f"{backbone}: making the study")
     study = make_study(Path(scratch.name) / "study", backbone)
     say("starting the window")

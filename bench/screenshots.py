@@ -74,6 +74,8 @@ def annotate_shot(study_dir: str, out: str, annotator: str, frame: int, review: 
     from usdemo.study import Study
 
     app = QApplication.instance() or QApplication(["usdemo"])
+    from usdemo.gui.app import collect_in_gui_thread
+    collector = collect_in_gui_thread()  # noqa: F841  (the cyclic GC only in the GUI thread, as in the app)
     study = Study.open(study_dir, create=False)
     window = MainWindow(study, None, autostart=False)
     window.show_tab("annotate")

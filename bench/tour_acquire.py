@@ -46,6 +46,8 @@ def main() -> int:
     from usdemo.study import Study
 
     app = QApplication([sys.argv[0]])
+    from usdemo.gui.app import collect_in_gui_thread
+    collector = collect_in_gui_thread()  # noqa: F841  (the cyclic GC only in the GUI thread, as in the app)
     study = Study.open(Path(tempfile.mkdtemp(prefix="usdemo-tour-")) / "kidney-study")
     window = MainWindow(study, simulated_config(video_size=(320, 240), video_fps=30.0))
     window.resize(1280, 800)
