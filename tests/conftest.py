@@ -15,14 +15,27 @@ import pytest
 # Python's cyclic garbage collector runs in whichever thread allocates when a threshold is crossed. A test's
 # leftover widgets in a reference cycle were then destroyed in a rig job's thread (gc_collect_main ->
 # QObject::~QObject -> GilState::acquire) and the worker hung for good. As the app does
-# (usdemo.gui.app.collect_in_gui_thread), collect only in the main thread: after every test.
-gc.disable()
+# (usdemo.gui.app.collect_in_gui_thread), a process that runs the tests collects only in its main thread: after
+# every test, each generation when its threshold is crossed (what the automatic collector would have done, in
+# this thread). In the xdist workers, which is how the suite runs; the controller (no Qt, no threads) keeps the
+# automatic collector, and so does a `-n 0` run.
+_THRESHOLDS = gc.get_threshold()
+
+
+def pytest_configure(config):
+    if hasattr(config, "workerinput"):
+        gc.disable()
 
 
 @pytest.fixture(autouse=True)
 def _collect_garbage_in_the_main_thread():
     yield
-    gc.collect()
+    if gc.isenabled():
+        return
+    for generation, (count, threshold) in enumerate(zip(gc.get_count(), _THRESHOLDS)):
+        if count <= threshold:
+            break
+        gc.collect(generation)
 
 # pytest-timeout's watchdog is a Python thread: a test that blocks while holding the GIL (a C
 # call into Qt that waits on a thread needing Python) starves it, and the worker hangs with no
