@@ -28,6 +28,26 @@ from usdemo.gui.relay import call_in_gui, relay
 log = logging.getLogger(__name__)
 
 
+class ReadsTheStudy:
+    """What a view that reads its study with a :class:`StudyReader` says of it. The view has ``self.reader``,
+    ``self.study``, ``self.shown_root`` (the root of the study it last showed) and a ``refresh()`` that asks
+    for a read."""
+
+    @property
+    def reading(self) -> bool:
+        """A read of the study is running (what it read is shown when it ends)."""
+        return self.reader.reading
+
+    @property
+    def study_shown(self) -> bool:
+        """What the view shows is of its study: the first read of it is in."""
+        return self.shown_root is not None and self.shown_root == Path(self.study.root)
+
+    def set_study(self, study) -> None:
+        self.study = study
+        self.refresh()
+
+
 def same_study(a, b) -> bool:
     """Whether two studies are the same folder (a Study opened twice is still one study)."""
     return a is not None and b is not None and Path(a.root) == Path(b.root)

@@ -20,7 +20,7 @@ from PySide6.QtWidgets import QGridLayout, QLabel, QSlider, QSplitter, QVBoxLayo
 from usdemo.gui.model.guide_controls import GuideControls
 from usdemo.gui.model.guide_widgets import (CandidateCloud, ForceBars, OrientationView, PaintLedger, QGauge, plain_axes,
                                            q_colour)
-from usdemo.gui.study_reader import StudyReader
+from usdemo.gui.study_reader import ReadsTheStudy, StudyReader
 from usdemo.gui.worker import JobWorker
 from usdemo.guide.replay import RecordingGuide, decision_view
 from usdemo.jobs import Progress
@@ -67,7 +67,7 @@ def _decide_job(guide: RecordingGuide, frame: int):
     return result
 
 
-class GuideView(QWidget):
+class GuideView(ReadsTheStudy, QWidget):
     message = Signal(str, str)
     study_read = Signal()  # a read of the study ended (its runs and recordings are offered, or the failure said)
 
@@ -187,20 +187,6 @@ class GuideView(QWidget):
         self.set_study(study)
 
     # -- choosing (the study read off the GUI thread) ----------------------------------------------
-    @property
-    def reading(self) -> bool:
-        """A read of the study is running (its runs and recordings are offered when it ends)."""
-        return self.reader.reading
-
-    @property
-    def study_shown(self) -> bool:
-        """The runs and recordings offered are of the view's study: the first read of it is in."""
-        return self.shown_root is not None and self.shown_root == Path(self.study.root)
-
-    def set_study(self, study) -> None:
-        self.study = study
-        self.refresh()
-
     def refresh(self) -> None:
         """Re-read the study's runs and recordings off the GUI thread; offered when read (:attr:`study_read`).
         Until the study's first read is in, nothing of another study is offered and the view says it is reading."""

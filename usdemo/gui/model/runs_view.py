@@ -30,7 +30,7 @@ from PySide6.QtWidgets import (
 )
 
 from usdemo.gui.model.run_detail import RunDetail, fill_table
-from usdemo.gui.study_reader import StudyReader
+from usdemo.gui.study_reader import ReadsTheStudy, StudyReader
 from usdemo.gui.worker import JobWorker
 from usdemo.model import runs as core
 
@@ -88,7 +88,7 @@ def read_runs(study) -> RunsRead:
     return RunsRead(runs, rows, figures, statuses, evaluations, recordings)
 
 
-class RunsView(QWidget):
+class RunsView(ReadsTheStudy, QWidget):
     message = Signal(str, str)
     evaluated = Signal(dict)
 
@@ -170,20 +170,6 @@ class RunsView(QWidget):
         self.refresh()
 
     # -- the study (read off the GUI thread) --------------------------------------------------------
-    @property
-    def reading(self) -> bool:
-        """A read of the study is running (what it read is shown when it ends)."""
-        return self.reader.reading
-
-    @property
-    def study_shown(self) -> bool:
-        """What the view shows is of its study: the first read of it is in."""
-        return self.shown_root is not None and self.shown_root == Path(self.study.root)
-
-    def set_study(self, study) -> None:
-        self.study = study
-        self.refresh()
-
     def refresh(self) -> None:
         """Re-read the runs and the recordings off the GUI thread; they are shown when read, the run open and the
         two compared staying chosen. Until the study's first read is in, the view says it is reading."""
