@@ -55,8 +55,8 @@ def main(argv=None) -> int:
     recordings = sorted(str(p) for p in (folder / "recordings").glob("*.h5"))
     val = Path(recordings[-1]).stem.split("_")[0]
     out = args.out or args.cache / f"one-training-{time.strftime('%Y%m%d-%H%M%S')}"
-    command = ["train", *recordings, "--out", str(out), "--backbone", "small", "--labels", "merged",
-               "--val-subject", val, *train_options]
+    options = ["--backbone", "small", "--labels", "merged", "--val-subject", val, *train_options]
+    command = ["train", *recordings, "--out", str(out), *options]
     from usdemo.cli import main as usdemo
 
     load_before = os.getloadavg()
@@ -73,9 +73,7 @@ def main(argv=None) -> int:
         "format": "usdemo.bench.one-training", **commit, "software_version": __version__,
         "phantom_version": phantom_version(), "quick": bool(args.quick),
         "study": {**study, "size": list(study["size"]), "recordings": len(recordings), "validation": val},
-        "command": "usdemo " + " ".join(["train", f"<{len(recordings)} recordings>",
-                                         *[a for i, a in enumerate(command[1 + len(recordings):])
-                                           if a != "--out" and command[len(recordings) + i] != "--out"]]),
+        "command": "usdemo " + " ".join(["train", f"<{len(recordings)} recordings>", *options]),
         "train_options": train_options,
         "config": {k: cfg.get(k) for k in ("backbone", "image_size", "epochs", "warm_start_epochs", "batch_size", "lr",
                                            "objective", "select", "patience", "class_weight", "threads")},
